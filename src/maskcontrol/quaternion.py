@@ -142,14 +142,23 @@ def euler_to_quat(angles: Tensor, order: str) -> Tensor:
 
 
 def quat_to_euler(q: Tensor, order: str) -> Tensor:
-    """Inverse of `euler_to_quat` for Tait-Bryan orders (all three axes distinct); (..., 4) -> (..., 3) radians."""
+    """Inverse of `euler_to_quat` for Tait-Bryan orders (three distinct axes); (..., 4) -> (..., 3) radians.
+
+    The middle angle is in [-pi/2, pi/2]. At gimbal lock (middle angle +-pi/2, where only the sum or
+    difference of the outer angles is defined) the third angle is 0 and the first carries the outer rotation.
+    """
     order = order.upper()
     idx = ["XYZ".index(c) for c in order]
     m = quat_to_matrix(q)
     i, j, k = idx
     # Sign of the permutation decides the signs of the decomposition.
     sign = 1.0 if (j - i) % 3 == 1 else -1.0
-    second = torch.asin((sign * m[..., i, k]).clamp(-1.0, 1.0))
+    cos_second = torch.hypot(m[..., i, i], m[..., i, j])
+    second = torch.atan2(sign * m[..., i, k], cos_second)
     first = torch.atan2(-sign * m[..., j, k], m[..., k, k])
     third = torch.atan2(-sign * m[..., i, j], m[..., i, i])
+    # Gimbal lock: with third = 0, column j of the matrix is R_first(first) e_j.
+    locked = cos_second < 1e-9
+    first = torch.where(locked, torch.atan2(sign * m[..., k, j], m[..., j, j]), first)
+    third = torch.where(locked, torch.zeros_like(third), third)
     return torch.stack((first, second, third), dim=-1)

@@ -1,0 +1,232 @@
+"""The `maskcontrol` command line: one thin subcommand per library function.
+
+Bad input (an `InputError`, a missing file) prints one line on stderr and exits with code 2, no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from .errors import InputError
+
+logger = logging.getLogger("maskcontrol")
+
+Handler = Callable[[argparse.Namespace], None]
+
+
+def _out(message: str) -> None:
+    sys.stdout.write(message + "\n")
+
+
+# --------------------------------------------------------------------------------------------------------------
+# motion files
+
+
+def cmd_convert(args: argparse.Namespace) -> None:
+    from .motion_io import convert_motion
+
+    written = convert_motion(args.input, args.to, args.output, fps=args.fps)
+    _out(f"wrote {written}")
+
+
+def cmd_render(args: argparse.Namespace) -> None:
+    from .motion_io import load_motion
+    from .render import plot_top_view, render_animation
+
+    motion = load_motion(args.motion)
+    targets = None
+    if args.control:
+        from .control import load_control
+
+        targets = load_control(args.control).as_dense(len(motion.joints))
+    render_animation(motion.joints, args.output, title=args.title, targets=targets)
+    _out(f"wrote {args.output}")
+    if args.top_view:
+        plot_top_view(motion.joints, args.top_view, targets=targets, title=args.title)
+        _out(f"wrote {args.top_view}")
+
+
+def cmd_demo(args: argparse.Namespace) -> None:
+    from .demo import run_demo
+
+    for path in run_demo(Path(args.out), example=args.example, model_dir=args.model):
+        _out(f"wrote {path}")
+
+
+# --------------------------------------------------------------------------------------------------------------
+# models
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    from .stages import STAGE_DEFAULTS, build_stage, parse_joint_list
+    from .training import TrainConfig, fit, init_distributed
+
+    env = init_distributed(args.device)
+    task = build_stage(
+        args.stage, Path(args.data), Path(args.model), preset_name=args.preset, text_encoder=args.text_encoder,
+        control_mode=args.mode, control_joints=parse_joint_list(args.joints), logits_weight=args.logits_weight,
+        motion_weight=args.motion_weight, loss_on=args.loss_on,
+    )
+    defaults = dict(STAGE_DEFAULTS[args.stage])
+    overrides = {
+        "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr, "warmup_steps": args.warmup,
+        "eval_every": args.eval_every, "save_every": args.save_every, "log_every": args.log_every,
+    }
+    defaults.update({k: v for k, v in overrides.items() if v is not None})
+    config = TrainConfig(seed=args.seed, **defaults)
+    metrics = fit(task, config, Path(args.model) / args.stage, resume=args.resume, distributed=env)
+    if env.is_main:
+        _out("final validation: " + " ".join(f"{k}={v:.4g}" for k, v in metrics.items()))
+
+
+def cmd_generate(args: argparse.Namespace) -> None:
+    from .outputs import generate_to_folder
+
+    paths = generate_to_folder(
+        args.text, Path(args.out), length=args.length, control=args.control, objective=args.objective,
+        model_dir=args.model, schedule=args.schedule, use_control_branch=not args.no_control_branch,
+        num_samples=args.num_samples, seed=args.seed, video=not args.no_video, device=args.device,
+    )
+    for path in paths:
+        _out(f"wrote {path}")
+
+
+# --------------------------------------------------------------------------------------------------------------
+# data
+
+
+def cmd_data_synth(args: argparse.Namespace) -> None:
+    from .synth import synthesize_dataset
+
+    synthesize_dataset(Path(args.out), n=args.n, seed=args.seed, workers=args.workers)
+    _out(f"wrote {args.n} clips to {args.out}")
+
+
+def cmd_data_stats(args: argparse.Namespace) -> None:
+    from .synth import dataset_stats, format_stats
+
+    _out(format_stats(dataset_stats(Path(args.dir))))
+
+
+def cmd_data_import(args: argparse.Namespace) -> None:
+    from .synth import import_bvh_dataset
+
+    count = import_bvh_dataset(Path(args.bvh), Path(args.captions), Path(args.out))
+    _out(f"imported {count} clips to {args.out}")
+
+
+# --------------------------------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="maskcontrol", description="Controllable text-to-human-motion generation (MaskControl)."
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = commands.add_parser("convert", help="convert a motion between joints .npy, features .npy and .bvh")
+    p.add_argument("input", help="a .npy of joints (T, 22, 3) or features (T, 263), or a .bvh")
+    p.add_argument("--to", required=True, choices=["joints", "features", "bvh"])
+    p.add_argument("-o", "--output", required=True, help="output file")
+    p.add_argument("--fps", type=float, default=None, help="frame rate of a .npy input (default 20)")
+    p.set_defaults(handler=cmd_convert)
+
+    p = commands.add_parser("render", help="render a motion as a 3D stick-figure animation (mp4 or gif)")
+    p.add_argument("motion", help="a .npy of joints or features, or a .bvh")
+    p.add_argument("-o", "--output", required=True, help="out.mp4 or out.gif")
+    p.add_argument("--top-view", default=None, help="also write a top-view trajectory plot (png)")
+    p.add_argument("--control", default=None, help="a control spec (.json or .npy) to draw as targets")
+    p.add_argument("--title", default=None)
+    p.set_defaults(handler=cmd_render)
+
+    p = commands.add_parser("demo", help="run the demo on the embedded example")
+    p.add_argument("--out", default="demo_output", help="output folder")
+    p.add_argument("--example", default="examples", help="the examples folder")
+    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.set_defaults(handler=cmd_demo)
+
+    p = commands.add_parser("train", help="train one stage: tokenizer, transformer, residual, control, evaluator")
+    p.add_argument("stage", choices=["tokenizer", "transformer", "residual", "control", "evaluator"])
+    p.add_argument("--data", required=True, help="a dataset folder in the HumanML3D layout")
+    p.add_argument("--model", required=True, help="the model folder (each stage adds its component)")
+    p.add_argument("--preset", default="small", choices=["tiny", "small", "paper"], help="model size")
+    p.add_argument("--steps", type=int, default=None, help="optimisation steps (default per stage)")
+    p.add_argument("--batch-size", type=int, default=None, help="global batch size (default per stage)")
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--warmup", type=int, default=None, help="warm-up steps")
+    p.add_argument("--eval-every", type=int, default=None)
+    p.add_argument("--save-every", type=int, default=None)
+    p.add_argument("--log-every", type=int, default=None)
+    p.add_argument("--seed", type=int, default=3407)
+    p.add_argument("--resume", action="store_true", help="continue from the stage's last checkpoint")
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
+    p.add_argument("--text-encoder", default="minilm", help="minilm (default) or clip:/path/to/local/clip")
+    p.add_argument("--mode", default="mixed", help="control: trajectory, random, cross or mixed")
+    p.add_argument("--joints", default="all", help="control: controllable joints (all, standard, or names)")
+    p.add_argument("--logits-weight", type=float, default=0.5, help="control: logits-consistency weight")
+    p.add_argument("--motion-weight", type=float, default=0.5, help="control: motion-consistency weight")
+    p.add_argument("--loss-on", default="masked", choices=["masked", "all"],
+                   help="transformer: CE on masked tokens (MoMask) or on all tokens (logits consistency)")
+    p.set_defaults(handler=cmd_train)
+
+    p = commands.add_parser("generate", help="generate motions from text, with optional joint control")
+    p.add_argument("text", help="the text prompt")
+    p.add_argument("--length", type=int, default=None, help="frames (40..196; default: the control's or 120)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--control", default=None, help="control spec: .json or .npy (T, 22, 3) with NaN where free")
+    p.add_argument("--objective", default=None, help="objective spec .json, a preset name, or module:function")
+    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.add_argument("--schedule", default="fast", help="logits optimisation: fast (default), paper or none")
+    p.add_argument("--no-control-branch", action="store_true", help="ablation: skip the logits regularizer")
+    p.add_argument("--num-samples", type=int, default=1, help="motions to generate (batched)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-video", action="store_true", help="skip the mp4")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(handler=cmd_generate)
+
+    data = commands.add_parser("data", help="datasets: synthesize, inspect, import").add_subparsers(
+        dest="data_command", required=True, metavar="DATA_COMMAND"
+    )
+    p = data.add_parser("synth", help="write a procedural motion dataset in the HumanML3D layout")
+    p.add_argument("--out", required=True)
+    p.add_argument("--n", type=int, required=True, help="number of clips")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.set_defaults(handler=cmd_data_synth)
+    p = data.add_parser("stats", help="print counts, lengths, speeds, vocabulary and skating of a dataset")
+    p.add_argument("dir")
+    p.set_defaults(handler=cmd_data_stats)
+    p = data.add_parser("import", help="import BVH clips with captions into the HumanML3D layout")
+    p.add_argument("--bvh", required=True, help="folder of .bvh files")
+    p.add_argument("--captions", required=True, help="file of `name<TAB>caption` lines")
+    p.add_argument("--out", required=True)
+    p.set_defaults(handler=cmd_data_import)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(message)s")
+    handler: Handler = args.handler
+    try:
+        handler(args)
+    except InputError as error:
+        sys.stderr.write(f"error: {error}\n")
+        return 2
+    except FileNotFoundError as error:
+        sys.stderr.write(f"error: file not found: {error.filename or error}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

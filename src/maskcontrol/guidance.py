@@ -1,0 +1,198 @@
+"""Differentiable Expectation Sampling (DES) and inference-time Logits Optimization.
+
+DES turns logits (B, N, K) over the base codebook into an expected code embedding
+    e = softmax((logits + g) / tau) @ codebook_0,   g ~ Gumbel(0, 1) (relaxed; optional straight-through),
+so a loss on joints decoded from e (decoder -> de-normalise -> recover_from_ric) has a gradient with respect to
+the logits. Logits Optimization runs Adam on the logits of each unmasking step, and at the end on the continuous
+latent (the sum of all quantizer layers' embeddings) directly. Everything here is a pure function of tensors and
+callables; no model state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from .config import _Config
+from .errors import InputError
+
+# loss_fn(joints (B, T, 22, 3)) -> per-sample loss (B,)
+LossFn = Callable[[Tensor], Tensor]
+# decode_fn(latent (B, N, D)) -> joints (B, T, 22, 3)
+DecodeFn = Callable[[Tensor], Tensor]
+
+
+@dataclass(frozen=True)
+class OptimizationSchedule(_Config):
+    """How much Logits Optimization to run during controlled generation."""
+
+    step_iterations: tuple[int, ...] = (100,) * 10  # Adam iterations on the logits at each unmasking step
+    final_iterations: int = 600  # Adam iterations on the final continuous latent
+    lr: float = 6e-2  # Adam learning rate (logits and latent)
+    betas: tuple[float, float] = (0.5, 0.9)  # AdamW betas (the authors')
+    weight_decay: float = 1e-6  # AdamW weight decay
+    temperature: float = 1.0  # DES softmax temperature
+    gumbel: bool = True  # add fresh Gumbel noise in DES at every iteration (the authors' relaxed sampling)
+    straight_through: bool = False  # DES forward uses the hard argmax code, gradient of the soft one
+    tolerance: float = 0.0  # metres: a sample stops once every target is this close (0: never stop early)
+    check_every: int = 10  # iterations between tolerance checks
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "step_iterations", tuple(int(i) for i in self.step_iterations))
+        object.__setattr__(self, "betas", tuple(self.betas))
+        if any(i < 0 for i in self.step_iterations) or self.final_iterations < 0:
+            raise ValueError("iterations must be non-negative")
+        if self.lr <= 0 or self.temperature <= 0:
+            raise ValueError("lr and temperature must be positive")
+        if self.tolerance < 0 or self.check_every <= 0:
+            raise ValueError("tolerance must be >= 0 and check_every positive")
+
+    def iterations_at(self, step: int) -> int:
+        if not self.step_iterations:
+            return 0
+        return self.step_iterations[min(step, len(self.step_iterations) - 1)]
+
+
+SCHEDULES: dict[str, OptimizationSchedule] = {
+    # The authors' setting: 10 steps x 100 iterations + 600 on the latent (~1600 decoder passes per motion).
+    "paper": OptimizationSchedule(),
+    # Our default: optimise only the late unmasking steps, stop once every target is within 1 cm.
+    "fast": OptimizationSchedule(
+        step_iterations=(0, 0, 0, 0, 0, 0, 10, 10, 10, 20), final_iterations=200, tolerance=0.01
+    ),
+    # Control branch only (the ablation "without logits optimization").
+    "none": OptimizationSchedule(step_iterations=(0,), final_iterations=0),
+}
+
+
+def schedule_from_name(name: str | OptimizationSchedule) -> OptimizationSchedule:
+    if isinstance(name, OptimizationSchedule):
+        return name
+    if name not in SCHEDULES:
+        raise InputError(f"unknown schedule {name!r}; expected one of {', '.join(SCHEDULES)}")
+    return SCHEDULES[name]
+
+
+def des_embedding(
+    logits: Tensor,
+    codebook: Tensor,
+    *,
+    temperature: float = 1.0,
+    gumbel: bool = False,
+    straight_through: bool = False,
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """Expected code embedding (B, N, D) of logits (B, N, K) over a (K, D) codebook."""
+    scores = logits
+    if gumbel:
+        u = torch.rand(logits.shape, generator=generator, device=logits.device, dtype=logits.dtype)
+        scores = logits - torch.log(-torch.log(u.clamp(1e-20, 1.0 - 1e-7)))
+    probs = F.softmax(scores / temperature, dim=-1)
+    if straight_through:
+        hard = F.one_hot(probs.argmax(-1), probs.shape[-1]).to(probs.dtype)
+        probs = hard + probs - probs.detach()
+    return probs @ codebook
+
+
+def _within_tolerance(errors: Tensor | None, tolerance: float) -> Tensor | None:
+    if errors is None or tolerance <= 0:
+        return None
+    return errors <= tolerance
+
+
+def _adam(
+    variable: Tensor,
+    objective: Callable[[Tensor], tuple[Tensor, Tensor | None]],
+    iterations: int,
+    schedule: OptimizationSchedule,
+) -> Tensor:
+    """Minimise objective(variable) -> (per-sample loss (B,), per-sample max error (B,) or None) with AdamW.
+
+    Samples whose max error is within the schedule's tolerance stop moving; all stop when every sample does.
+    """
+    variable = variable.detach().clone().requires_grad_(True)
+    optimizer = torch.optim.AdamW([variable], lr=schedule.lr, betas=schedule.betas,
+                                  weight_decay=schedule.weight_decay)
+    active = torch.ones(variable.shape[0], dtype=torch.bool, device=variable.device)
+    for iteration in range(iterations):
+        with torch.enable_grad():
+            loss, errors = objective(variable)
+            if iteration % schedule.check_every == 0:
+                done = _within_tolerance(errors, schedule.tolerance)
+                if done is not None:
+                    active = active & ~done
+                    if not bool(active.any()):
+                        break
+            optimizer.zero_grad(set_to_none=True)
+            (loss * active.to(loss.dtype)).sum().backward()
+        if not bool(active.all()):
+            variable.grad[~active] = 0.0
+            frozen = variable.detach()[~active].clone()
+            optimizer.step()
+            with torch.no_grad():
+                variable[~active] = frozen  # AdamW's decay/momentum must not move finished samples
+        else:
+            optimizer.step()
+    return variable.detach()
+
+
+def optimize_logits(
+    logits: Tensor,
+    codebook: Tensor,
+    decode_fn: DecodeFn,
+    loss_fn: LossFn,
+    iterations: int,
+    schedule: OptimizationSchedule,
+    *,
+    error_fn: Callable[[Tensor], Tensor] | None = None,
+    pad: Tensor | None = None,
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """Logits (B, N, K) after `iterations` Adam steps on loss_fn(decode_fn(DES(logits))).
+
+    pad: (B, N) bool, positions whose embedding is forced to zero (padding). error_fn(joints) -> (B,) max target
+    error in metres, for early stopping.
+    """
+    if iterations <= 0:
+        return logits
+
+    def objective(variable: Tensor) -> tuple[Tensor, Tensor | None]:
+        embedding = des_embedding(
+            variable, codebook, temperature=schedule.temperature, gumbel=schedule.gumbel,
+            straight_through=schedule.straight_through, generator=generator,
+        )
+        if pad is not None:
+            embedding = embedding.masked_fill(pad[..., None], 0.0)
+        joints = decode_fn(embedding)
+        errors = error_fn(joints.detach()) if error_fn is not None else None
+        return loss_fn(joints), errors
+
+    return _adam(logits, objective, iterations, schedule)
+
+
+def optimize_latent(
+    latent: Tensor,
+    decode_fn: DecodeFn,
+    loss_fn: LossFn,
+    iterations: int,
+    schedule: OptimizationSchedule,
+    *,
+    error_fn: Callable[[Tensor], Tensor] | None = None,
+    pad: Tensor | None = None,
+) -> Tensor:
+    """The continuous latent (B, N, D) after `iterations` Adam steps on loss_fn(decode_fn(latent))."""
+    if iterations <= 0:
+        return latent
+
+    def objective(variable: Tensor) -> tuple[Tensor, Tensor | None]:
+        if pad is not None:
+            variable = variable.masked_fill(pad[..., None], 0.0)
+        joints = decode_fn(variable)
+        errors = error_fn(joints.detach()) if error_fn is not None else None
+        return loss_fn(joints), errors
+
+    return _adam(latent, objective, iterations, schedule)

@@ -1,0 +1,336 @@
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from maskcontrol.config import preset
+from maskcontrol.transformer import (
+    MaskedTransformer,
+    ResidualTransformer,
+    base_training_loss,
+    bert_corrupt,
+    generate_base,
+    generate_residual,
+    masked_lm_loss,
+    prepare_masked_inputs,
+    q_schedule,
+    random_mask,
+    residual_training_loss,
+    top_k_filter,
+)
+
+K = preset("tiny").transformer.num_codes
+COND_DIM = preset("tiny").transformer.cond_dim
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def base_model(**overrides) -> MaskedTransformer:
+    torch.manual_seed(0)
+    return MaskedTransformer(dataclasses.replace(preset("tiny").transformer, **overrides))
+
+
+def residual_model(**overrides) -> ResidualTransformer:
+    torch.manual_seed(0)
+    return ResidualTransformer(dataclasses.replace(preset("tiny").residual, **overrides))
+
+
+def batch(b: int = 3, n: int = 12, q: int = 3, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    codes = torch.randint(0, K, (b, n, q), generator=g)
+    cond = torch.randn(b, COND_DIM, generator=g)
+    lengths = torch.tensor([n, n - 5, n - 2][:b])
+    return codes, cond, lengths
+
+
+# -------------------------------------------------------------------------------- training helpers
+
+
+def test_random_mask_uses_each_samples_length():
+    lengths = torch.tensor([10, 3, 49, 1])
+    g = torch.Generator().manual_seed(0)
+    fractions = []
+    for _ in range(200):
+        mask = random_mask(lengths, 49, generator=g)
+        counts = mask.sum(1)
+        assert (counts >= 1).all() and (counts <= lengths).all()
+        assert not (mask & (torch.arange(49)[None] >= lengths[:, None])).any()  # never on pads
+        fractions.append(counts[2].item() / 49)
+    # E[cos(pi t / 2)] for t ~ U(0, 1) is 2 / pi.
+    assert abs(sum(fractions) / len(fractions) - 2 / math.pi) < 0.08
+
+
+def test_bert_corruption_proportions():
+    g = torch.Generator().manual_seed(0)
+    ids = torch.randint(0, K, (200, 49), generator=g)
+    is_masked = torch.rand(200, 49, generator=g) < 0.5
+    out = bert_corrupt(ids, is_masked, num_codes=K, mask_id=K, generator=g)
+    assert torch.equal(out[~is_masked], ids[~is_masked])
+    masked = out[is_masked]
+    as_mask = (masked == K).float().mean().item()
+    kept = (masked == ids[is_masked]).float().mean().item()
+    assert abs(as_mask - 0.9 * 0.88) < 0.03
+    assert abs(kept - (0.9 * 0.12 + 0.1 / K)) < 0.03
+    assert int(masked.max()) <= K
+
+
+def test_masking_really_changes_the_model_input():
+    # The muse-maskgit bug: the masked copy of the ids never reached the network.
+    model = base_model()
+    codes, cond, lengths = batch()
+    ids = codes[..., 0]
+    seen = []
+    model.register_forward_pre_hook(lambda m, args: seen.append(args[0].clone()))
+    base_training_loss(model, ids, cond, lengths, generator=torch.Generator().manual_seed(1))
+    expected = prepare_masked_inputs(model, ids, lengths, generator=torch.Generator().manual_seed(1))
+    fed = seen[0]
+    assert torch.equal(fed, expected.input_ids)
+    assert (fed == model.mask_id).any(1).all()  # every sample has MASK tokens
+    assert (fed[~expected.is_masked & expected.valid] == ids[~expected.is_masked & expected.valid]).all()
+    assert (fed[~expected.valid] == model.pad_id).all()
+    model.eval()
+    assert not torch.allclose(model.embed(fed, cond), model.embed(expected.targets, cond))
+
+
+def test_masked_lm_loss_selects_positions():
+    logits = torch.zeros(1, 4, K)
+    logits[0, :, 0] = 20.0  # predicts code 0 everywhere
+    targets = torch.tensor([[0, 1, 0, 1]])
+    is_masked = torch.tensor([[True, False, True, False]])
+    valid = torch.tensor([[True, True, True, False]])
+    masked = masked_lm_loss(logits, targets, is_masked=is_masked, valid=valid, loss_on="masked")
+    everything = masked_lm_loss(logits, targets, is_masked=is_masked, valid=valid, loss_on="all")
+    assert masked.accuracy.item() == 1.0 and masked.loss.item() < 1e-3
+    assert everything.accuracy.item() == pytest.approx(2 / 3) and everything.loss.item() > 1.0
+    with pytest.raises(ValueError, match="loss_on"):
+        masked_lm_loss(logits, targets, is_masked=is_masked, valid=valid, loss_on="some")
+
+
+def test_q_schedule_range():
+    q = q_schedule(4000, 6, device=torch.device("cpu"), generator=torch.Generator().manual_seed(0))
+    assert int(q.min()) == 1 and int(q.max()) == 5
+    counts = torch.bincount(q, minlength=6)[1:]
+    assert counts[0] > counts[-1]  # biased toward low layers
+
+
+# -------------------------------------------------------------------------------- model invariants
+
+
+def test_shapes_and_batch_first_logits():
+    model = base_model()
+    codes, cond, lengths = batch()
+    assert model(codes[..., 0], cond, lengths).shape == (3, 12, K)
+    res = residual_model()
+    assert res(codes, torch.tensor([1, 2, 1]), cond, lengths).shape == (3, 12, K)
+    with pytest.raises(ValueError, match="cond"):
+        model(codes[..., 0], cond[:, :5], lengths)
+    with pytest.raises(ValueError, match="q must be"):
+        res(codes, torch.tensor([0, 1, 1]), cond, lengths)
+
+
+def test_padding_is_ignored():
+    model = base_model().eval()
+    res = residual_model().eval()
+    codes, cond, lengths = batch()
+    other = codes.clone()
+    pads = torch.arange(12)[None] >= lengths[:, None]
+    other[pads] = (other[pads] + 7) % K  # different real codes at pad positions
+    real = ~pads
+    with torch.no_grad():
+        a = model(codes[..., 0], cond, lengths)
+        b = model(other[..., 0], cond, lengths)
+        torch.testing.assert_close(a[real], b[real], rtol=0, atol=1e-6)
+        q = torch.tensor([2, 1, 2])
+        torch.testing.assert_close(res(codes, q, cond, lengths)[real], res(other, q, cond, lengths)[real],
+                                   rtol=0, atol=1e-6)
+        # Without lengths, padding comes from the ids: -1 (or PAD) at pads gives the same logits.
+        ids = codes[..., 0].masked_fill(pads, -1)
+        torch.testing.assert_close(model(ids, cond)[real], a[real], rtol=0, atol=1e-6)
+
+
+def test_residual_reads_only_layers_below_q():
+    res = residual_model().eval()
+    codes, cond, lengths = batch()
+    q = torch.tensor([1, 1, 1])
+    changed = codes.clone()
+    changed[..., 1:] = (changed[..., 1:] + 3) % K
+    with torch.no_grad():
+        same = res(codes, q, cond, lengths), res(changed, q, cond, lengths)
+        torch.testing.assert_close(*same, rtol=0, atol=0)
+        assert not torch.allclose(res(codes, q + 1, cond, lengths), res(changed, q + 1, cond, lengths))
+
+
+def test_residual_weight_sharing():
+    res = residual_model(share_weight=True)
+    q = res.num_quantizers
+    # The classifier of layer j is the input embedding of layer j, for j = 1..Q-2.
+    assert torch.equal(res.output_weights()[: q - 2], res.input_embeddings()[1:])
+    unshared = residual_model(share_weight=False)
+    assert not torch.equal(unshared.output_weights()[: q - 2], unshared.input_embeddings()[1:])
+    codes, cond, lengths = batch()
+    assert unshared(codes, torch.tensor([1, 2, 2]), cond, lengths).shape == (3, 12, K)
+
+
+def test_cond_drop_and_force_uncond():
+    model = base_model(cond_drop_prob=0.5)
+    cond = torch.randn(400, COND_DIM)
+    null = model.cond_proj.bias
+    model.train()
+    torch.manual_seed(0)
+    tokens = model.condition(cond)[:, 0]
+    dropped = torch.isclose(tokens, null.expand_as(tokens)).all(-1)
+    assert 0.4 < dropped.float().mean().item() < 0.6
+    model.eval()
+    assert not torch.isclose(model.condition(cond)[:, 0], null.expand_as(tokens)).all(-1).any()
+    forced = model.condition(cond, force_uncond=True)
+    assert torch.equal(forced, model.condition(torch.zeros_like(cond)))
+    torch.testing.assert_close(forced[:, 0], null.expand_as(tokens))
+    codes, c, lengths = batch()
+    ids = codes[..., 0]
+    assert not torch.allclose(model(ids, c, lengths), model(ids, c, lengths, force_uncond=True))
+
+
+def test_offsets_hook_into_every_layer():
+    model = base_model().eval()
+    codes, cond, lengths = batch()
+    ids = codes[..., 0]
+    d = model.config.latent_dim
+    zeros = [torch.zeros(3, 13, d) for _ in model.layers]
+    with torch.no_grad():
+        plain = model(ids, cond, lengths)
+        torch.testing.assert_close(
+            model(ids, cond, lengths, input_offset=torch.zeros(3, 12, d), layer_offsets=zeros),
+            plain,
+            rtol=0,
+            atol=0,
+        )
+        # The split API composes to forward.
+        x = model.embed(ids, cond)
+        torch.testing.assert_close(model.head(model.run_layers(x, model.padding_mask(ids, lengths))), plain)
+        offsets = [None] * (len(model.layers) - 1) + [torch.randn(3, 13, d)]
+        manual = x
+        for layer in model.layers:
+            manual = layer(manual, src_key_padding_mask=model.padding_mask(ids, lengths))
+        manual = manual + offsets[-1]
+        torch.testing.assert_close(model(ids, cond, lengths, layer_offsets=offsets), model.head(manual))
+        assert not torch.allclose(model(ids, cond, lengths, input_offset=torch.randn(3, 12, d)), plain)
+        soft = model.soft_token_embedding(torch.nn.functional.one_hot(ids, K).float())
+        torch.testing.assert_close(model(ids, cond, lengths, token_embeddings=soft), plain, rtol=0, atol=1e-6)
+
+
+def test_masked_transformer_overfits_one_batch():
+    model = base_model(dropout=0.0, cond_drop_prob=0.0)
+    codes, cond, lengths = batch(b=4, n=12, seed=3)
+    lengths = torch.tensor([12, 7, 10, 12])
+    ids = codes[..., 0]
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    g = torch.Generator().manual_seed(0)
+    losses = []
+    for _ in range(150):
+        out = base_training_loss(model, ids, cond, lengths, loss_on="all", generator=g)
+        opt.zero_grad()
+        out.loss.backward()
+        opt.step()
+        losses.append(out.loss.item())
+    assert losses[0] > 3.0  # ln(32) = 3.47 at initialisation
+    assert sum(losses[-10:]) / 10 < 0.3, losses[-10:]  # 0.02..0.05 over seeds
+
+
+def test_residual_transformer_learns():
+    res = residual_model(dropout=0.0, cond_drop_prob=0.0)
+    codes, cond, lengths = batch(b=3, n=12, seed=4)
+    opt = torch.optim.AdamW(res.parameters(), lr=1e-2)
+    g = torch.Generator().manual_seed(0)
+    losses = []
+    for _ in range(100):
+        out = residual_training_loss(res, codes, cond, lengths, generator=g)
+        opt.zero_grad()
+        out.loss.backward()
+        opt.step()
+        losses.append(out.loss.item())
+    assert losses[0] > 3.0
+    assert sum(losses[-10:]) / 10 < 1.0, losses[-10:]  # 0.05..0.3 over seeds
+
+
+# -------------------------------------------------------------------------------- sampling
+
+
+def test_top_k_filter():
+    logits = torch.arange(10.0).repeat(2, 1, 1)  # (2, 1, 10)
+    kept = top_k_filter(logits, 0.75)  # ceil(0.25 * 10) = 3 codes
+    assert torch.isfinite(kept).sum().item() == 2 * 3
+    assert torch.isfinite(kept[..., -3:]).all()
+    # MoMask's count for K = 512 and ratio 0.9: ceil((1 - 0.9) * 512) = 52.
+    assert torch.isfinite(top_k_filter(torch.randn(1, 1, 512), 0.9)).sum().item() == 52
+    assert torch.equal(top_k_filter(logits, 0.0), logits)
+
+
+def test_generate_base_ids_lengths_and_reproducibility():
+    model = base_model()
+    _, cond, _ = batch()
+    lengths = torch.tensor([10, 4, 7])
+    ids = generate_base(model, cond, lengths, steps=5, generator=torch.Generator().manual_seed(0))
+    assert ids.shape == (3, 10) and ids.dtype == torch.long
+    valid = torch.arange(10)[None] < lengths[:, None]
+    assert (ids[valid] >= 0).all() and (ids[valid] < K).all()
+    assert (ids[~valid] == -1).all()
+    again = generate_base(model, cond, lengths, steps=5, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(ids, again)
+    other = generate_base(model, cond, lengths, steps=5, generator=torch.Generator().manual_seed(1))
+    assert not torch.equal(ids, other)
+    gumbel = generate_base(model, cond, [10, 4, 7], steps=1, gumbel=True, cond_scale=1.0,
+                           generator=torch.Generator().manual_seed(0))
+    assert (gumbel[valid] >= 0).all() and (gumbel[~valid] == -1).all()
+    assert model.training  # the sampler restores the mode it found
+    with pytest.raises(ValueError, match="lengths_tokens"):
+        generate_base(model, cond, [10, 0, 7])
+
+
+def test_generate_base_unmasking_schedule_and_hook():
+    model = base_model()
+    _, cond, _ = batch()
+    lengths = torch.tensor([12, 6, 9])
+    steps = 6
+    record = []
+
+    def hook(step, logits, ids, is_masked):
+        record.append((step, ids.clone(), is_masked.clone()))
+        forced = torch.full_like(logits, -10.0)
+        forced[..., 5] = 10.0
+        return forced
+
+    ids = generate_base(model, cond, lengths, steps=steps, logits_hook=hook)
+    assert [r[0] for r in record] == list(range(steps))
+    valid = torch.arange(12)[None] < lengths[:, None]
+    assert (ids[valid] == 5).all()  # the hook's logits are the ones sampled from
+    for k, (_, step_ids, is_masked) in enumerate(record):
+        t = torch.tensor(k / (steps - 1))
+        expected = (torch.cos(t * math.pi / 2) * lengths).round().clamp(min=1)
+        assert torch.equal(is_masked.sum(1).float(), expected)
+        assert not (is_masked & ~valid).any()
+        assert (step_ids[is_masked] == model.mask_id).all()
+        if k > 0:  # only tokens masked at the previous step can be masked again
+            assert not (is_masked & ~record[k - 1][2]).any()
+
+
+def test_generate_residual():
+    res = residual_model()
+    _, cond, _ = batch()
+    lengths = torch.tensor([10, 4, 7])
+    base = torch.randint(0, K, (3, 10))
+    codes = generate_residual(res, base, cond, lengths, generator=torch.Generator().manual_seed(0))
+    q = res.num_quantizers
+    valid = torch.arange(10)[None] < lengths[:, None]
+    assert codes.shape == (3, 10, q)
+    assert torch.equal(codes[..., 0][valid], base[valid])
+    assert (codes[valid] >= 0).all() and (codes[valid] < K).all()
+    assert (codes[~valid] == -1).all()
+    again = generate_residual(res, base, cond, lengths, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(codes, again)
