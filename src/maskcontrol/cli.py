@@ -62,10 +62,13 @@ def cmd_demo(args: argparse.Namespace) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> None:
+    import torch
+
     from .stages import STAGE_DEFAULTS, build_stage, parse_joint_list
     from .training import TrainConfig, fit, init_distributed
 
     env = init_distributed(args.device)
+    torch.manual_seed(args.seed)  # the initial weights (torch seeds each process at random otherwise)
     task = build_stage(
         args.stage, Path(args.data), Path(args.model), preset_name=args.preset, text_encoder=args.text_encoder,
         control_mode=args.mode, control_joints=parse_joint_list(args.joints), logits_weight=args.logits_weight,

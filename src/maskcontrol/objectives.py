@@ -1337,3 +1337,35 @@ def hsi_preset(
         return HSITask(text or HSI_PROMPTS[0], WeightedSum(terms), measure)
     objective = WeightedSum(((1.0, StayInRegion(half_size=1.0, joints=sk.ALL_JOINTS, penalty="linear")),))
     return HSITask(text or HSI_PROMPTS[3], objective, functools.partial(measure_square, half_size=1.0))
+
+
+def scene_overlays(objective) -> tuple[list[dict], list[list[list[float]]]]:
+    """Obstacles and floor regions of an objective, in the renderer's overlay format."""
+    obstacles: list[dict] = []
+    regions: list[list[list[float]]] = []
+    terms = objective.terms if isinstance(objective, WeightedSum) else ((1.0, objective),)
+    for _, term in terms:
+        if isinstance(term, AvoidSpheres):
+            obstacles += [{"type": "sphere", "center": list(c), "radius": r}
+                          for c, r in zip(term.centers, term.radii, strict=True)]
+        elif isinstance(term, AvoidBoxes):
+            obstacles += [{"type": "box", "min": list(lo), "max": list(hi)}
+                          for lo, hi in zip(term.mins, term.maxs, strict=True)]
+        elif isinstance(term, StayInRegion):
+            regions.append([list(v) for v in term.vertices])
+    return obstacles, regions
+
+
+def load_objective_for_cli(spec: str, length: int) -> tuple[Objective, list[dict], list[list[list[float]]]]:
+    """`--objective` of the CLI: a .json spec, `hsi:head_height|barrier|square`, or `module:function` (runs
+    the user's own code, which is what a command-line user asks for). Returns (objective, obstacles, regions)."""
+    if spec.startswith("hsi:"):
+        objective = hsi_preset(spec[4:], length).objective
+    elif spec.lower().endswith(".json"):
+        objective = load_objective(spec, length=length, allow_python=True)
+    elif ":" in spec:
+        objective = resolve_objective(spec)
+    else:
+        raise InputError(f"--objective must be a .json spec, hsi:NAME ({', '.join(HSI_TASKS)}) or module:function")
+    obstacles, regions = scene_overlays(objective)
+    return objective, obstacles, regions

@@ -128,7 +128,7 @@ class TokenizerStage:
     def training_step(self, module: nn.Module, batch: Tensor, generator: torch.Generator):
         out = module(batch)
         loss = self.module.reconstruction_loss(out.reconstruction, batch, commit_loss=out.commit_loss)
-        return loss, {"commit": float(out.commit_loss), "perplexity": float(out.perplexity)}
+        return loss, {"commit": out.commit_loss.item(), "perplexity": out.perplexity.item()}
 
     def validate(self) -> dict[str, float]:
         errors, root_aligned, count = 0.0, 0.0, 0
@@ -355,9 +355,11 @@ def build_stage(
         return ControlStage(data_dir, model_dir, ControlConfig(transformer=transformer, joints=control_joints),
                             mode=control_mode, logits_weight=logits_weight, motion_weight=motion_weight)
     if stage == "evaluator":
-        from .evaluator import EvaluatorTask
+        from .evaluator import EvaluatorConfig, EvaluatorTask
 
-        return EvaluatorTask(data_dir, model_dir, preset_name=preset_name)
+        sizes = {"tiny": EvaluatorConfig.tiny(), "small": EvaluatorConfig.small(),
+                 "paper": EvaluatorConfig.paper(word_dim=EvaluatorConfig().word_dim)}
+        return EvaluatorTask(data_dir, sizes[preset_name])
     raise InputError(f"unknown stage {stage!r}")
 
 

@@ -8,6 +8,13 @@ Codebooks are buffers updated by EMA (no codebook loss); dead codes are reset to
 current batch. In training the code assignment is stochastic (Gumbel, temperature 0.5) and a random tail of
 quantizer layers is dropped; in eval mode the assignment is the nearest code. A code id of -1 (padding, a
 dropped layer) stands for the zero vector everywhere.
+
+Data parallel training: when `torch.distributed` is initialised with more than one process, every training
+forward keeps the quantizers identical on all ranks, as if one process saw the global batch: the EMA batch
+statistics are summed across ranks (all_reduce), the first-batch codebook init and the dead-code replacements
+are drawn on rank 0 from the vectors of all ranks (all_gather) and broadcast, and the number of layers kept by
+quantize dropout is rank 0's. Every rank must therefore run the same training forwards (as under DDP); to train
+one alone inside a process group, set `sync_distributed = False` on the `ResidualQuantizer` and its layers.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 import torch
+import torch.distributed as dist
 import torch.nn.functional as F
 from einops import rearrange
 from torch import Tensor, nn
@@ -109,6 +117,26 @@ def _tile(x: Tensor, rows: int) -> Tensor:
     return out + torch.randn_like(out) * (0.01 / math.sqrt(d))
 
 
+def _sync_world_size(enabled: bool) -> int:
+    """Processes to keep a quantizer in sync across: the default group's size if initialised, else 1."""
+    if enabled and dist.is_available() and dist.is_initialized():
+        return dist.get_world_size()
+    return 1
+
+
+def _gather_rows(x: Tensor, world_size: int) -> Tensor:
+    """The rows of x (M_r, D) of every rank, concatenated in rank order: the same (sum M_r, D) on each rank."""
+    size = torch.tensor([x.shape[0]], device=x.device)
+    sizes = [torch.zeros_like(size) for _ in range(world_size)]
+    dist.all_gather(sizes, size)
+    counts = [int(s) for s in sizes]
+    padded = x.new_zeros(max(counts), x.shape[1])
+    padded[: x.shape[0]] = x
+    chunks = [torch.empty_like(padded) for _ in range(world_size)]
+    dist.all_gather(chunks, padded.contiguous())
+    return torch.cat([chunk[:count] for chunk, count in zip(chunks, counts, strict=True)])
+
+
 def _perplexity(counts: Tensor) -> Tensor:
     prob = counts / counts.sum().clamp(min=1.0)
     return torch.exp(-(prob * torch.log(prob + 1e-7)).sum())
@@ -118,12 +146,14 @@ class EMAQuantizer(nn.Module):
     """One VQ layer with an EMA codebook and dead-code reset (MoMask `QuantizeEMAReset`).
 
     The codebook and its EMA statistics are buffers: they are saved with the model and never get gradients.
+    Under torch.distributed the training updates are synchronised across ranks (see the module docstring).
     """
 
     def __init__(self, num_codes: int, code_dim: int, ema_decay: float):
         super().__init__()
         self.num_codes = num_codes
         self.ema_decay = ema_decay
+        self.sync_distributed = True  # share EMA statistics, init and resets across torch.distributed ranks
         self.register_buffer("codebook", torch.zeros(num_codes, code_dim))  # (K, D)
         self.register_buffer("code_sum", torch.zeros(num_codes, code_dim))  # (K, D) EMA of summed assignees
         self.register_buffer("code_count", torch.zeros(num_codes))  # (K,) EMA of assignment counts
@@ -144,7 +174,14 @@ class EMAQuantizer(nn.Module):
 
     @torch.no_grad()
     def init_codebook(self, x: Tensor) -> None:
-        codes = _tile(x, self.num_codes)[: self.num_codes]
+        world_size = _sync_world_size(self.sync_distributed)
+        if world_size > 1:
+            # Rank 0's pick among the vectors of all ranks (_tile's noise is drawn per rank).
+            pool = _gather_rows(x.to(self.codebook.dtype), world_size)
+            codes = _tile(pool, self.num_codes)[: self.num_codes].contiguous()
+            dist.broadcast(codes, src=0)
+        else:
+            codes = _tile(x, self.num_codes)[: self.num_codes]
         self.codebook.copy_(codes)
         self.code_sum.copy_(codes)
         self.code_count.fill_(1.0)
@@ -156,12 +193,24 @@ class EMAQuantizer(nn.Module):
         onehot = F.one_hot(ids, self.num_codes).type_as(x)  # (M, K)
         batch_sum = onehot.t() @ x  # (K, D)
         batch_count = onehot.sum(0)  # (K,)
+        world_size = _sync_world_size(self.sync_distributed)
+        if world_size > 1:  # the statistics of the global batch, identical on every rank
+            stats = torch.cat([batch_sum, batch_count[:, None]], dim=1).to(self.code_sum.dtype)
+            dist.all_reduce(stats, op=dist.ReduceOp.SUM)
+            batch_sum, batch_count = stats[:, :-1], stats[:, -1]
         mu = self.ema_decay
         self.code_sum.mul_(mu).add_(batch_sum, alpha=1 - mu)
         self.code_count.mul_(mu).add_(batch_count, alpha=1 - mu)
-        pool = _tile(x, self.num_codes)
-        replacement = pool[torch.randperm(pool.shape[0], device=x.device)[: self.num_codes]]  # (K, D)
         alive = (self.code_count >= 1.0)[:, None]
+        if world_size == 1:
+            pool = _tile(x, self.num_codes)
+            replacement = pool[torch.randperm(pool.shape[0], device=x.device)[: self.num_codes]]  # (K, D)
+        elif bool(alive.all()):  # code_count is the same on every rank, so is this branch
+            replacement = self.codebook
+        else:  # rank 0's draw among the vectors of all ranks
+            pool = _tile(_gather_rows(x.to(self.codebook.dtype), world_size), self.num_codes)
+            replacement = pool[torch.randperm(pool.shape[0], device=x.device)[: self.num_codes]].contiguous()
+            dist.broadcast(replacement, src=0)
         mean = self.code_sum / self.code_count.clamp(min=1e-12)[:, None]
         self.codebook.copy_(torch.where(alive, mean, replacement))
         return _perplexity(batch_count)
@@ -191,6 +240,7 @@ class ResidualQuantizer(nn.Module):
         self.num_codes = cfg.num_codes
         self.quantize_dropout_prob = cfg.quantize_dropout_prob
         self.sample_temperature = cfg.sample_temperature
+        self.sync_distributed = True  # every torch.distributed rank drops the same layers (rank 0's draw)
         self.layers = nn.ModuleList(
             EMAQuantizer(cfg.num_codes, cfg.code_dim, cfg.ema_decay) for _ in range(cfg.num_quantizers)
         )
@@ -206,6 +256,10 @@ class ResidualQuantizer(nn.Module):
         if self.training and self.quantize_dropout_prob > 0:
             if torch.rand(()) < self.quantize_dropout_prob:
                 keep = int(torch.randint(0, num_layers, ())) + 1  # layers 0..s run, s ~ U{0..Q-1}
+            if _sync_world_size(self.sync_distributed) > 1:  # every rank must run the same layers
+                shared = torch.tensor([keep], device=z.device)
+                dist.broadcast(shared, src=0)
+                keep = int(shared)
         residual = z.reshape(b * n, d)
         quantized = torch.zeros_like(residual)
         codes = torch.full((b * n, num_layers), -1, dtype=torch.long, device=z.device)

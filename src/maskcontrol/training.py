@@ -7,6 +7,10 @@ metric. `fit` runs it with warm-up + step decay, periodic validation, atomic che
 
 Determinism: the data order of an epoch depends only on (seed, epoch), the randomness of a step only on
 (seed, step, rank), so a run resumed from a checkpoint ends with the same weights as an uninterrupted one.
+
+Debugging data parallelism: with the environment variable `MASKCONTROL_DUMP_RANK_STATE=<folder>`, every
+process writes its final state dict (parameters and buffers) to `<folder>/rank<r>.safetensors` at the end of
+`fit`, so the ranks can be compared (they must be identical).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+import safetensors.torch
 import torch
 import torch.distributed as dist
 from torch import Tensor, nn
@@ -31,6 +36,9 @@ from .config import _Config
 from .errors import InputError
 
 logger = logging.getLogger(__name__)
+
+DUMP_RANK_STATE_ENV = "MASKCONTROL_DUMP_RANK_STATE"  # folder for each rank's final state dict (debugging)
+
 
 def training_state_path(component_dir: Path) -> Path:
     """Where the training state of a component folder lives: `<parent>/training_state/<name>.pt`."""
@@ -125,6 +133,14 @@ def _epoch_order(size: int, seed: int, epoch: int) -> list[int]:
     return torch.randperm(size, generator=generator).tolist()
 
 
+def _rank_batch(order: list[int], batch_index: int, batch_size: int, rank: int, world_size: int) -> list[int]:
+    """The sample indices of one rank in global batch `batch_index`: its contiguous batch_size / world_size
+    share of the epoch order, so the ranks together see the global batch, each sample once."""
+    per_rank = batch_size // world_size
+    start = batch_index * batch_size + rank * per_rank
+    return order[start : start + per_rank]
+
+
 def _step_seed(seed: int, step: int, rank: int) -> int:
     return (seed * 1_000_003 + step * 7919 + rank * 104_729) % (2**63 - 1)
 
@@ -191,8 +207,8 @@ def fit(
         for batch_index in range(batch_in_epoch, batches_per_epoch):
             if step >= config.steps:
                 break
-            start = batch_index * config.batch_size + env.rank * per_rank
-            batch = collate([task.dataset[i] for i in order[start : start + per_rank]])
+            indices = _rank_batch(order, batch_index, config.batch_size, env.rank, env.world_size)
+            batch = collate([task.dataset[i] for i in indices])
             torch.manual_seed(_step_seed(config.seed, step, env.rank))  # dropout and other global-RNG users
             generator = torch.Generator().manual_seed(_step_seed(config.seed + 1, step, env.rank))
             with autocast:
@@ -227,9 +243,19 @@ def fit(
             batch_in_epoch = 0
     if env.is_main:
         metrics = _validate(task, module)
+    dump_dir = os.environ.get(DUMP_RANK_STATE_ENV)
+    if dump_dir:
+        _dump_rank_state(module, Path(dump_dir), env.rank)
     if env.world_size > 1:
         dist.barrier()
     return metrics
+
+
+def _dump_rank_state(module: nn.Module, folder: Path, rank: int) -> None:
+    """Write this process's state dict to `folder/rank<rank>.safetensors` (debugging data parallelism)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
+    safetensors.torch.save_file(state, str(folder / f"rank{rank}.safetensors"))
 
 
 def _validate(task: TrainingTask, module: nn.Module) -> dict[str, float]:

@@ -1,0 +1,284 @@
+"""The training loop (`training.fit`) on `tiny` stages: learning, checkpoints, exact resume (in process and
+after `kill -9` of the CLI), and data parallelism with `torchrun` (2 processes, gloo) ending with identical ranks.
+
+The data set is a small HumanML3D-layout folder cut from the real clip examples/000612.npy.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import safetensors.torch
+import torch
+
+from maskcontrol.checkpoint import load_component
+from maskcontrol.cli import main as cli_main
+from maskcontrol.config import preset
+from maskcontrol.errors import InputError
+from maskcontrol.stages import TokenizerStage, TransformerStage
+from maskcontrol.tokenizer import MotionTokenizer
+from maskcontrol.training import (
+    DUMP_RANK_STATE_ENV,
+    Distributed,
+    TrainConfig,
+    _rank_batch,
+    fit,
+    training_state_path,
+)
+from maskcontrol.transformer import MaskedTransformer
+
+CPU = Distributed(device=torch.device("cpu"))
+# (start, end) frames of the real 199-frame clip: 8 training clips, 2 validation clips.
+TRAIN_CROPS = [(0, 199), (10, 180), (30, 199), (0, 150), (20, 140), (5, 120), (60, 199), (40, 190)]
+VAL_CROPS = [(50, 199), (15, 130)]
+CAPTIONS = [
+    "a person walks forward", "someone walks and turns", "a man steps ahead slowly", "the person walks",
+    "a person strides forward", "someone moves ahead", "a man walks then stops", "the person paces forward",
+    "a person walks to the left", "someone walks quickly",
+]
+SUBPROCESS_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="session")
+def data_dir(tmp_path_factory, real_features) -> Path:
+    """A HumanML3D-layout folder: crops of the real clip, one whole-clip caption each."""
+    root = tmp_path_factory.mktemp("train_data")
+    (root / "new_joint_vecs").mkdir()
+    (root / "texts").mkdir()
+    features = real_features.astype(np.float32)
+    splits: dict[str, list[str]] = {"train": [], "val": []}
+    crops = [("train", c) for c in TRAIN_CROPS] + [("val", c) for c in VAL_CROPS]
+    for i, ((split, (start, end)), caption) in enumerate(zip(crops, CAPTIONS, strict=True)):
+        name = f"{i:06d}"
+        np.save(root / "new_joint_vecs" / f"{name}.npy", features[start:end])
+        tokens = " ".join(f"{w}/X" for w in caption.split())
+        (root / "texts" / f"{name}.txt").write_text(f"{caption}#{tokens}#0.0#0.0\n")
+        splits[split].append(name)
+    (root / "train.txt").write_text("\n".join(splits["train"]) + "\n")
+    (root / "val.txt").write_text("\n".join(splits["val"]) + "\n")
+    (root / "test.txt").write_text("\n".join(splits["val"]) + "\n")
+    np.save(root / "Mean.npy", features.mean(0))
+    np.save(root / "Std.npy", features.std(0) + 1e-3)
+    return root
+
+
+def tokenizer_task(data_dir: Path, model_dir: Path, seed: int = 0) -> TokenizerStage:
+    torch.manual_seed(seed)  # the initial weights
+    return TokenizerStage(data_dir, model_dir, preset("tiny").tokenizer)
+
+
+def transformer_task(data_dir: Path, model_dir: Path, seed: int = 0) -> TransformerStage:
+    torch.manual_seed(seed)
+    return TransformerStage(data_dir, model_dir, preset("tiny").transformer)
+
+
+TOKENIZER_FIT = dict(batch_size=8, lr=2e-3, warmup_steps=5, eval_every=0, log_every=10)
+TRANSFORMER_FIT = dict(batch_size=4, lr=2e-3, warmup_steps=5, eval_every=0, log_every=10)
+
+
+def train(task, out_dir: Path, steps: int, *, resume: bool = False, **overrides) -> list[float]:
+    """fit() on CPU; returns the logged training losses (averages over log_every steps)."""
+    losses: list[float] = []
+    config = TrainConfig(steps=steps, **overrides)
+    fit(task, config, out_dir, resume=resume, distributed=CPU,
+        progress=lambda step, total, logged: losses.append(logged["loss"]))
+    return losses
+
+
+@pytest.fixture(scope="session")
+def trained_tokenizer(tmp_path_factory, data_dir) -> tuple[Path, list[float]]:
+    """A model folder with a tokenizer trained 40 steps, and its logged losses."""
+    model_dir = tmp_path_factory.mktemp("model")
+    torch.set_num_threads(1)
+    losses = train(tokenizer_task(data_dir, model_dir), model_dir / "tokenizer", 40, save_every=20,
+                   **TOKENIZER_FIT)
+    return model_dir, losses
+
+
+def assert_same_state(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> None:
+    assert a.keys() == b.keys()
+    different = [k for k in a if a[k].dtype != b[k].dtype or not torch.equal(a[k], b[k])]
+    assert not different, f"tensors differ: {different}"
+
+
+# ------------------------------------------------------------------------------------------- learning + files
+
+
+def test_tokenizer_loss_decreases_and_checkpoint_loads(trained_tokenizer):
+    model_dir, losses = trained_tokenizer
+    assert len(losses) == 4
+    assert losses[-1] < 0.85 * losses[0], losses  # measured 0.68..0.77 (init seeds 0-2)
+    tokenizer = load_component(MotionTokenizer, model_dir / "tokenizer")
+    assert all(bool(layer.initialized) for layer in tokenizer.quantizer.layers)
+    state = torch.load(training_state_path(model_dir / "tokenizer"), weights_only=True)
+    # 708 windows of 64 frames: 88 batches of 8 per epoch, so 40 steps stay in epoch 0.
+    assert state["step"] == 40 and (state["extra"]["epoch"], state["extra"]["batch_in_epoch"]) == (0, 40)
+    assert_same_state(state["extra"]["model"], tokenizer.state_dict())
+    assert (model_dir / "normalizer.npy").is_file() and (model_dir / "pipeline.json").is_file()
+
+
+def test_transformer_loss_decreases_and_checkpoint_loads(trained_tokenizer, data_dir):
+    model_dir, _ = trained_tokenizer
+    task = transformer_task(data_dir, model_dir)
+    out = model_dir / "transformer"
+    losses = train(task, out, 40, save_every=20, **TRANSFORMER_FIT)
+    assert len(losses) == 4
+    assert losses[-1] < 0.85 * losses[0], losses  # measured 0.69..0.73 (init seeds 0-2)
+    loaded = load_component(MaskedTransformer, out)
+    assert_same_state(loaded.state_dict(), task.module.state_dict())
+    state = torch.load(training_state_path(out), weights_only=True)
+    # 8 clips: 2 batches of 4 per epoch; the last step ends epoch 19.
+    assert state["step"] == 40 and (state["extra"]["epoch"], state["extra"]["batch_in_epoch"]) == (19, 2)
+
+
+def test_resume_without_checkpoint_is_an_input_error(data_dir, tmp_path):
+    task = tokenizer_task(data_dir, tmp_path)
+    with pytest.raises(InputError, match="nothing to resume"):
+        train(task, tmp_path / "tokenizer", 4, resume=True, save_every=2, **TOKENIZER_FIT)
+
+
+def test_rank_batches_split_the_global_batch():
+    order = torch.randperm(40, generator=torch.Generator().manual_seed(0)).tolist()
+    for batch_index in range(5):
+        shares = [_rank_batch(order, batch_index, 8, rank, 2) for rank in range(2)]
+        assert all(len(share) == 4 for share in shares)
+        assert not set(shares[0]) & set(shares[1])
+        assert shares[0] + shares[1] == order[batch_index * 8 : (batch_index + 1) * 8]
+    assert _rank_batch(order, 1, 8, 0, 1) == order[8:16]
+
+
+# ------------------------------------------------------------------------------------------- exact resume
+
+
+class Interrupt(Exception):
+    pass
+
+
+@pytest.mark.parametrize("stage", ["tokenizer", "transformer"])
+def test_resume_in_a_new_task_is_bit_identical(stage, trained_tokenizer, data_dir, tmp_path):
+    """N steps in one go == k steps, a crash, then a fresh task (other initial weights) resuming to N."""
+    model_dir, _ = trained_tokenizer
+    steps, save_every, crash_at = 14, 5, 12  # checkpoints at 5 and 10; the crash loses steps 11 and 12
+    # Resuming at step 10 lands inside the warm-up and before a milestone: the schedule must resume too.
+    options = {**(TOKENIZER_FIT if stage == "tokenizer" else TRANSFORMER_FIT), "log_every": 1,
+               "warmup_steps": 16, "milestones": (12,), "gamma": 0.5}
+    cls = MotionTokenizer if stage == "tokenizer" else MaskedTransformer
+
+    def new_task(run: str, seed: int):
+        if stage == "tokenizer":
+            return tokenizer_task(data_dir, tmp_path / run, seed)
+        return transformer_task(data_dir, model_dir, seed)  # reads the trained tokenizer
+
+    def crash(step: int, total: int, logged: dict) -> None:
+        if step == crash_at:
+            raise Interrupt
+
+    config = TrainConfig(steps=steps, save_every=save_every, **options)
+    reference = new_task("a", seed=0)
+    fit(reference, config, tmp_path / "a" / stage, distributed=CPU)
+    with pytest.raises(Interrupt):
+        fit(new_task("b", seed=0), config, tmp_path / "b" / stage, distributed=CPU, progress=crash)
+    assert torch.load(training_state_path(tmp_path / "b" / stage), weights_only=True)["step"] == 10
+    resumed = new_task("b", seed=1)
+    fit(resumed, config, tmp_path / "b" / stage, resume=True, distributed=CPU)
+    assert_same_state(reference.module.state_dict(), resumed.module.state_dict())
+    assert_same_state(load_component(cls, tmp_path / "a" / stage).state_dict(),
+                      load_component(cls, tmp_path / "b" / stage).state_dict())
+
+
+# ------------------------------------------------------------------------------------------- subprocesses
+
+
+def cli_train(data_dir: Path, model_dir: Path, *extra: str) -> list[str]:
+    """Arguments of `maskcontrol train tokenizer` on the test data (tiny preset, CPU)."""
+    return [
+        "train", "tokenizer", "--data", str(data_dir), "--model", str(model_dir), "--preset", "tiny",
+        "--batch-size", "8", "--lr", "2e-3", "--eval-every", "0", "--log-every", "1000",
+        "--device", "cpu", *extra,
+    ]
+
+
+def subprocess_env(**extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_PORT")}
+    return {**env, **SUBPROCESS_ENV, **extra}
+
+
+def test_cli_resume_after_kill_9_is_bit_identical(data_dir, tmp_path):
+    """`maskcontrol train` killed with SIGKILL after its first checkpoint, then run again with --resume, ends
+    with the same weights as an uninterrupted run (the same CLI code, in this process, on one thread too)."""
+    steps = ["--steps", "30", "--save-every", "5", "--warmup", "20"]  # a resume inside the warm-up
+    python = [sys.executable, "-m", "maskcontrol.cli"]
+    log = tmp_path / "victim.log"
+    with log.open("wb") as sink:
+        victim = subprocess.Popen([*python, *cli_train(data_dir, tmp_path / "run", *steps)], env=subprocess_env(),
+                                  stdout=sink, stderr=subprocess.STDOUT)
+    state_file = training_state_path(tmp_path / "run" / "tokenizer")
+    deadline = time.monotonic() + 120
+    while not state_file.exists():
+        if victim.poll() is not None:
+            pytest.fail(f"training ended with code {victim.returncode}: {log.read_text()[-2000:]}")
+        assert time.monotonic() < deadline, "no checkpoint after 120 s"
+        time.sleep(0.005)
+    assert victim.poll() is None, "the run ended before it could be killed: raise --steps"
+    os.kill(victim.pid, signal.SIGKILL)
+    victim.wait(timeout=30)
+    assert victim.returncode == -signal.SIGKILL
+    killed_at = torch.load(state_file, weights_only=True)["step"]
+    assert 5 <= killed_at < 30 and killed_at % 5 == 0
+
+    resumed = subprocess.Popen([*python, *cli_train(data_dir, tmp_path / "run", *steps, "--resume")],
+                               env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert cli_main(cli_train(data_dir, tmp_path / "ref", *steps)) == 0  # meanwhile: the reference
+    finally:
+        _, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, err.decode()[-2000:]
+    assert torch.load(state_file, weights_only=True)["step"] == 30
+    assert_same_state(
+        safetensors.torch.load_file(tmp_path / "ref" / "tokenizer" / "model.safetensors"),
+        safetensors.torch.load_file(tmp_path / "run" / "tokenizer" / "model.safetensors"),
+    )
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_torchrun_two_processes_end_identical(data_dir, tmp_path):
+    """2-process DDP (gloo): parameters and buffers (EMA codebooks, counts, sums) equal on both ranks.
+
+    8 steps see the first-batch codebook init, dead-code resets and ranks drawing different quantize-dropout
+    depths (rank 0's is used), so each of the tokenizer's synchronisations is exercised."""
+    dump = tmp_path / "ranks"
+    torchrun = Path(sys.executable).with_name("torchrun")
+    launcher = [str(torchrun)] if torchrun.is_file() else [sys.executable, "-m", "torch.distributed.run"]
+    command = [*launcher, "--nproc_per_node", "2", "--master_addr", "127.0.0.1", "--master_port",
+               str(free_port()), "-m", "maskcontrol.cli",
+               *cli_train(data_dir, tmp_path / "m", "--steps", "8", "--save-every", "4", "--warmup", "2")]
+    done = subprocess.run(command, env=subprocess_env(**{DUMP_RANK_STATE_ENV: str(dump)}), capture_output=True,
+                          timeout=180)  # ranks out of step would hang in a collective
+    assert done.returncode == 0, done.stderr.decode()[-3000:]
+    rank0 = safetensors.torch.load_file(dump / "rank0.safetensors")
+    rank1 = safetensors.torch.load_file(dump / "rank1.safetensors")
+    assert_same_state(rank0, rank1)
+    assert any("code_count" in k for k in rank0) and any("codebook" in k for k in rank0)
+    assert_same_state(rank0, safetensors.torch.load_file(tmp_path / "m" / "tokenizer" / "model.safetensors"))
+    assert torch.load(training_state_path(tmp_path / "m" / "tokenizer"), weights_only=True)["step"] == 8
