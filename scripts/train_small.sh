@@ -12,9 +12,9 @@ run() {  # stage steps batch [extra args]
   /usr/bin/time -f "$stage took %e s" $MC -v train "$stage" --data "$DATA" --model "$MODEL" --preset small \
     --steps "$n" --log-every 50 --save-every 250 $resume "$@"
 }
-run tokenizer 1000 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 500
-run transformer 1500 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 750
-run residual 800 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 400
-run control 400 --batch-size 16 --lr 2e-4 --warmup 50 --eval-every 200
-run evaluator 800 --batch-size 32 --lr 2e-4 --warmup 50 --eval-every 400
+run tokenizer 500 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
+run transformer 800 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
+run residual 400 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
+run control 250 --batch-size 16 --lr 2e-4 --warmup 25 --eval-every 0
+run evaluator 400 --batch-size 32 --lr 2e-4 --warmup 25 --eval-every 0
 echo "== done $(date -u +%FT%TZ)"

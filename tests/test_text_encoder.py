@@ -247,3 +247,26 @@ def test_cache_matches_minilm(minilm: MiniLMTextEncoder) -> None:
     texts = SENTENCES[:5]
     assert torch.allclose(cache.encode(texts), minilm.encode(texts), atol=1e-6)
     assert isinstance(cache, TextEncoder) and cache.dim == 384
+
+
+def test_cache_file_round_trip(tmp_path):
+    class Counting:
+        dim = 3
+
+        def __init__(self):
+            self.calls = 0
+
+        def encode(self, texts):
+            self.calls += len(texts)
+            return torch.stack([torch.tensor([len(t), 1.0, 2.0]) for t in texts])
+
+    first = CachedTextEncoder(Counting())
+    first.precompute(["a person walks", "someone jumps"])
+    first.save(tmp_path / "cache.pt")
+    encoder = Counting()
+    second = CachedTextEncoder(encoder)
+    second.load(tmp_path / "cache.pt")
+    assert torch.equal(second.encode(["someone jumps"]), first.encode(["someone jumps"])) and encoder.calls == 0
+    (tmp_path / "bad.pt").write_bytes(b"garbage")
+    with pytest.raises(InputError):
+        second.load(tmp_path / "bad.pt")

@@ -52,6 +52,8 @@ from .quaternion import euler_to_quat, matrix_to_quat, qbetween, qinv, qmul, qro
 
 Units = Literal["m", "cm", "mm"]
 UNIT_SCALE: dict[str, float] = {"m": 1.0, "cm": 100.0, "mm": 1000.0}  # file units per metre
+MAX_BVH_VALUE = 1e7  # largest |channel value| or |OFFSET| read (1e7 mm = 10 km, or 1e7 degrees): beyond is corrupt
+MAX_RESAMPLED_FRAMES = 200_000  # largest resampled clip (2.8 h at 20 fps; a wrong frame rate would ask far more)
 
 # Names written by `write_bvh`, the SMPL body model's own joint names (also used by SMPL-to-BVH tools).
 SMPL_BVH_NAMES: tuple[str, ...] = (
@@ -138,6 +140,8 @@ def atomic_write(path: str | Path, data: bytes) -> None:
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise InputError(f"cannot write {path}: folder {folder} does not exist")
+    if path.is_dir():
+        raise InputError(f"cannot write {path}: it is a folder")
     handle, temp_name = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(handle, "wb") as stream:
@@ -162,7 +166,13 @@ def resample_joints(joints: np.ndarray, fps_in: float, fps_out: float = sk.FPS) 
     if abs(fps_in - fps_out) <= 1e-9 * fps_out:
         return joints
     duration = (joints.shape[0] - 1) / fps_in
-    count = int(math.floor(duration * fps_out + 1e-6)) + 1
+    frames = math.floor(duration * fps_out + 1e-6) + 1 if math.isfinite(duration * fps_out) else math.inf
+    if frames > MAX_RESAMPLED_FRAMES:  # a wrong frame rate (Frame Time: 1000, --fps 0.001) must not eat memory
+        raise InputError(
+            f"resampling {joints.shape[0]} frames from {fps_in:g} to {fps_out:g} fps would give "
+            f"{frames:.3g} frames (at most {MAX_RESAMPLED_FRAMES}); check the frame rate"
+        )
+    count = int(frames)
     position = np.arange(count) * (fps_in / fps_out)  # fractional input frame of each output frame
     lower = np.clip(np.floor(position).astype(np.int64), 0, joints.shape[0] - 1)
     upper = np.minimum(lower + 1, joints.shape[0] - 1)
@@ -543,6 +553,8 @@ def parse_bvh(text: str, source: str = "BVH") -> BvhData:
                 offset = np.zeros(0)
             if offset.shape != (3,) or not np.isfinite(offset).all():
                 raise InputError(f"{source}: OFFSET needs 3 numbers (hierarchy line {number})")
+            if np.abs(offset).max() > MAX_BVH_VALUE:
+                raise InputError(f"{source}: OFFSET beyond +-{MAX_BVH_VALUE:g} (hierarchy line {number})")
             if stack and stack[-1] is not None:
                 joints[stack[-1]].offset = offset
         elif keyword == "CHANNELS":
@@ -600,6 +612,8 @@ def parse_bvh(text: str, source: str = "BVH") -> BvhData:
                 )
     if not np.isfinite(values).all():
         raise InputError(f"{source}: MOTION data contains NaN or infinite values")
+    if values.size and np.abs(values).max() > MAX_BVH_VALUE:
+        raise InputError(f"{source}: MOTION data holds a value beyond +-{MAX_BVH_VALUE:g} (corrupt file?)")
     return BvhData(joints, frame_time, values.reshape(frames, column))
 
 
@@ -618,7 +632,7 @@ def _parse_motion(motion: str, source: str) -> tuple[int, float, str]:
         frames = int(frames_match.group(1))
     except ValueError:
         raise InputError(
-            f"{source}: 'Frames:' must be a whole number, got {frames_match.group(1)!r}"
+            f"{source}: 'Frames:' must be a whole number, got {frames_match.group(1)[:40]!r}"
         ) from None
     rest = motion[frames_match.end() :]
     time_match = re.match(r"\s*Frame\s+Time:\s*(\S+)[ \t]*(\r?\n|$)", rest, flags=re.IGNORECASE)
@@ -630,7 +644,7 @@ def _parse_motion(motion: str, source: str) -> tuple[int, float, str]:
         frame_time = float("nan")
     if not (math.isfinite(frame_time) and frame_time > 0):
         raise InputError(
-            f"{source}: 'Frame Time:' must be a positive number of seconds, got {time_match.group(1)!r}"
+            f"{source}: 'Frame Time:' must be a positive number of seconds, got {time_match.group(1)[:40]!r}"
         )
     return frames, frame_time, rest[time_match.end() :]
 

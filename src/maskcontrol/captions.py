@@ -1,10 +1,11 @@
 """HumanML3D-style captions for synthesized motion programs, with spaCy-like `word/POS` tokens.
 
-A caption is built from phrase templates in which the verbs that agree with the subject are marked `<verb>` (base
-form). `render` inflects them (3rd person "walks", gerund "walking") and fills `{poss}` (his / her / their / the).
-Tokens follow HumanML3D's `text_process.py`: non-alphabetic tokens are dropped, nouns and verbs are lemmatised
-(except the word 'left'), every other word is kept as written, and each gets a coarse universal POS tag. spaCy is not
-available, so a small lexicon covering the template vocabulary plus a few context rules plays its part (`tag`).
+A caption is built from phrase templates in which the verbs that agree with the subject are marked `<verb>`
+(base form). `inflect` turns them into the 3rd person ("walks") or the gerund ("walking") and fills `{poss}`
+(his / her / their / the). Tokens follow HumanML3D's `text_process.py`: non-alphabetic tokens are dropped,
+nouns and verbs are lemmatised (except the word 'left'), every other word is kept as written, and each gets a
+coarse universal POS tag. spaCy is not available, so a small lexicon covering the template vocabulary plus a
+few context rules plays its part (`tag`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from . import skeleton as sk
 if TYPE_CHECKING:
     from .synth import Action, Program, Segment
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Lexicon and tagger
 
 _WORDS: dict[str, str] = {}  # surface -> POS
@@ -44,8 +45,8 @@ _add(
     "person man woman human figure individual hand hands:hand arm arms:arm leg legs:leg foot feet:foot head "
     "circle curve zigzag direction side sides:side ground floor chair seat time times:time step steps:step "
     "squat squats:squat jump jumps:jump kick kicks:kick punch punches:punch cup ball toes:toe knees:knee "
-    "hips:hip waist air place path line pattern motion front degrees:degree weight fist fists:fist mouth chest "
-    "body shoulder shoulders:shoulder stance pace way turn spot position object moment hello shape",
+    "hips:hip waist air place path line pattern motion front degrees:degree weight fist fists:fist mouth "
+    "chest body shoulder shoulders:shoulder stance pace way turn spot position object moment hello shape",
 )
 _add(
     "ADV",
@@ -53,8 +54,9 @@ _add(
     "sideways away again then finally first twice once slightly still together repeatedly gently overhead "
     "clockwise counterclockwise also high low quickly fully upward around briefly steadily deeply wide",
 )
-_add("ADJ", "slow quick brisk full small little few several short long front opposite original deep single")
-_add("ADP", "in on with to at of from into over before after along across toward towards above behind for like")
+_add("ADJ", "slow quick brisk full small little few several short long opposite original deep single")
+_add("ADP",
+     "in on with to at of from into over before after along across toward towards above behind for like")
 _add("CCONJ", "and or but")
 _add("SCONJ", "while as")
 _add("AUX", "is are")
@@ -66,6 +68,17 @@ _add("VERB", "bends:bend weaving:weave alternating:alternate throwing:throw sitt
 _add("NOUN", "crouch stretch")
 _add("ADJ", "idle same")
 _add("DET", "some")
+# Words of single templates.
+_add("DET", "its")
+_add("ADJ", "other")
+_add("ADV", "almost")
+_add("VERB", "turning:turn")
+_add("NOUN", "half")
+_add("ADJ", "light")
+_add("ADV", "there")
+_add("ADV", "overhand upward")
+_add("NOUN", "drink")
+_add("ADP", "toward")
 
 # Nouns that make a preceding 'left' / 'right' an adjective.
 _SIDE_NOUNS = {"hand", "hands", "arm", "arms", "leg", "legs", "foot", "feet", "side", "fist", "punch", "turn",
@@ -128,7 +141,8 @@ def tag(words: Sequence[str], verbs: Sequence[str | None]) -> list[tuple[str, st
         if low in _PARTICLES:
             out.append((word, "ADP" if (i > 0 and verbs[i - 1] is not None) else "ADV"))
             continue
-        if low == "to" and i + 1 < len(words) and (verbs[i + 1] is not None or _WORDS.get(following) == "VERB"):
+        verb_follows = i + 1 < len(words) and (verbs[i + 1] is not None or _WORDS.get(following) == "VERB")
+        if low == "to" and verb_follows:
             out.append((word, "PART"))
             continue
         if low == "around":
@@ -142,7 +156,7 @@ def tag(words: Sequence[str], verbs: Sequence[str | None]) -> list[tuple[str, st
     return out
 
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Rendering templates
 
 _VERB = re.compile(r"<([a-z]+)>")
@@ -156,11 +170,11 @@ class Subject:
 
 SUBJECTS = (
     Subject("a person", "their"), Subject("a person", "his"), Subject("a person", "the"),
-    Subject("a man", "his"), Subject("the man", "his"), Subject("a woman", "her"), Subject("the woman", "her"),
+    Subject("a man", "his"), Subject("the man", "his"), Subject("a woman", "her"), Subject("the woman",
+                                                                                           "her"),
     Subject("someone", "their"), Subject("someone", "his"), Subject("the person", "their"),
     Subject("a human", "the"), Subject("a figure", "its"), Subject("the figure", "its"),
 )
-_add("DET", "its")
 
 
 def inflect(template: str, form: str, possessive: str) -> str:
@@ -226,7 +240,7 @@ def build_line(parts: Sequence[tuple[str, str]], possessive: str, start: float =
     return CaptionLine(text, tokens, start, end)
 
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Phrases for each action
 
 _NUMBERS = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five", 6: "six", 7: "seven", 8: "eight"}
@@ -265,11 +279,6 @@ def _turn_phrases(angle: float, in_place: bool) -> list[str]:
     return [c + p for c in core for p in place[:2]] if in_place else core
 
 
-_add("ADJ", "other")
-_add("ADV", "almost")
-_add("NOUN", "direction")
-
-
 def _walk_verbs(speed: float) -> list[tuple[str, str]]:
     """(verb, manner) pairs for a walk at this speed."""
     if speed < 1.0:
@@ -291,7 +300,8 @@ def _path_phrases(verbs: list[tuple[str, str]], action: Action) -> list[str]:
         routes = [f"in a curve to the {direction}", f"forward while curving to the {direction}",
                   f"along a path that bends to the {direction}", f"and <curve> to the {direction}"]
     elif path == "circle":
-        routes = ["in a circle", "around in a circle", f"in a {clock} circle", f"in a circle to the {direction}",
+        routes = ["in a circle", "around in a circle", f"in a {clock} circle",
+                  f"in a circle to the {direction}",
                   "in a full circle"]
     elif path == "zigzag":
         routes = ["in a zigzag", "forward in a zigzag pattern", "forward, weaving left and right"]
@@ -312,10 +322,6 @@ def _path_phrases(verbs: list[tuple[str, str]], action: Action) -> list[str]:
     return out
 
 
-_add("ADJ", "zigzag")
-_add("ADV", "counterclockwise")
-
-
 def action_phrases(action: Action) -> list[str]:
     """Phrase templates (verbs marked) that describe one action."""
     kind = action.kind
@@ -323,7 +329,8 @@ def action_phrases(action: Action) -> list[str]:
     if kind == "walk":
         return _path_phrases(_walk_verbs(float(action.get("speed", 1.2))), action)
     if kind == "jog":
-        return _path_phrases([("<jog>", ""), ("<jog>", ""), ("<run>", "slowly"), ("<run>", "at a light pace")],
+        return _path_phrases([("<jog>", ""), ("<jog>", ""), ("<run>", "slowly"), ("<run>",
+                                                                                  "at a light pace")],
                              action)
     if kind == "run":
         verbs = [("<run>", ""), ("<run>", "fast"), ("<run>", "quickly")]
@@ -349,7 +356,8 @@ def action_phrases(action: Action) -> list[str]:
         if pose == "look":
             first = _side(action.get("first_side", 1.0))
             other = "right" if first == "left" else "left"
-            return ["<look> around", f"<look> to the {first} and then to the {other}", "<stand> and <look> around",
+            return ["<look> around", f"<look> to the {first} and then to the {other}",
+                    "<stand> and <look> around",
                     f"<turn> {'{poss}'} head to the {first} and {other}"]
         if pose == "hips":
             return ["<stand> with {poss} hands on {poss} hips", "<put> {poss} hands on {poss} hips",
@@ -360,14 +368,16 @@ def action_phrases(action: Action) -> list[str]:
                 "<stand> and <wait>", "<shift> {poss} weight while standing"]
     if kind == "squat":
         n = _times_phrase(count)
-        base = ["<squat> down", "<squat>", "<do> a squat", "<squat> down and <stand> back up"] if count == 1 else [
+        base = ["<squat> down", "<squat>", "<do> a squat",
+                "<squat> down and <stand> back up"] if count == 1 else [
             f"<squat> {n}", f"<do> {_NUMBERS[count]} squats", f"<squat> down and up {n}", "<do> some squats"]
         if action.get("arms") == "forward":
             base += [b + " with {poss} arms extended" for b in base[:2]]
         return base
     if kind == "crouch":
         if action.get("stay_down", False):
-            return ["<crouch> down", "<crouch> low", "<get> into a crouch", "<squat> down low and <stay> there"]
+            return ["<crouch> down", "<crouch> low", "<get> into a crouch",
+                    "<squat> down low and <stay> there"]
         return ["<crouch> down and then <stand> back up", "<crouch> and <rise> again",
                 "<squat> down low and <get> back up", "<crouch> down for a moment"]
     if kind == "sit":
@@ -383,7 +393,8 @@ def action_phrases(action: Action) -> list[str]:
             return ["<pick> something up from the ground", "<bend> down to pick something up",
                     "<reach> down to the floor", "<bend> down and <pick> up an object",
                     "<pick> up something from the floor"]
-        return ["<bend> over", "<bend> forward", "<bend> down", "<bend> at the waist", "<lean> forward deeply",
+        return ["<bend> over", "<bend> forward", "<bend> down", "<bend> at the waist",
+                "<lean> forward deeply",
                 "<bend> over and then <straighten> up"]
     if kind == "kick":
         d = _side(action.get("side", "left"))
@@ -417,17 +428,11 @@ def action_phrases(action: Action) -> list[str]:
         d = _side(action.get("side", "left"))
         forward = float(action.get("distance", 0.0)) > 0.08
         where = " forward" if forward else ""
-        return [f"<hop>{where} on {{poss}} {d} leg", f"<hop>{where} on one foot", f"<jump>{where} on the {d} leg",
+        return [f"<hop>{where} on {{poss}} {d} leg", f"<hop>{where} on one foot",
+                f"<jump>{where} on the {d} leg",
                 f"<hop> {_times_phrase(count)} on the {d} foot", f"<stand> on the {d} leg and <hop>{where}",
                 f"<hop>{where} on one leg"]
     return _arm_phrases(action)
-
-
-_add("VERB", "turning:turn")
-_add("NOUN", "half")
-_add("ADJ", "light")
-_add("ADV", "there")
-_add("NOUN", "object")
 
 
 def _arm_phrases(action: Action) -> list[str]:
@@ -443,8 +448,10 @@ def _arm_phrases(action: Action) -> list[str]:
         if variant == "high":
             return [f"<wave> {{poss}} {hand} arm above {{poss}} head", f"<wave> high with the {hand} hand",
                     f"<wave> with {{poss}} {hand} hand raised high"]
-        return [f"<wave> with {{poss}} {hand} hand", f"<wave> {{poss}} {hand} hand", f"<wave> hello with the {hand} hand",
-                f"<raise> {{poss}} {hand} hand and <wave>", f"<wave> the {hand} hand", f"<wave> {{poss}} {hand} arm"]
+        return [f"<wave> with {{poss}} {hand} hand", f"<wave> {{poss}} {hand} hand",
+                f"<wave> hello with the {hand} hand",
+                f"<raise> {{poss}} {hand} hand and <wave>", f"<wave> the {hand} hand",
+                f"<wave> {{poss}} {hand} arm"]
     if kind == "raise":
         if variant == "forward":
             if both:
@@ -461,13 +468,16 @@ def _arm_phrases(action: Action) -> list[str]:
         if both:
             return ["<raise> both arms", "<raise> both hands above {poss} head", "<put> both arms up",
                     "<lift> {poss} arms in the air", "<raise> both arms up high"]
-        return [f"<raise> {{poss}} {hand} arm", f"<raise> {{poss}} {hand} hand up", f"<lift> {{poss}} {hand} arm above {{poss}} head",
+        return [f"<raise> {{poss}} {hand} arm", f"<raise> {{poss}} {hand} hand up",
+                f"<lift> {{poss}} {hand} arm above {{poss}} head",
                 f"<put> {{poss}} {hand} hand up", f"<raise> the {hand} hand in the air"]
     if kind == "clap":
         n = _times_phrase(count)
         if variant == "above":
-            return ["<clap> above {poss} head", "<clap> {poss} hands over {poss} head", f"<clap> {n} above {{poss}} head"]
-        return ["<clap>", "<clap> {poss} hands", f"<clap> {n}", f"<clap> {{poss}} hands {n}", "<clap> repeatedly",
+            return ["<clap> above {poss} head", "<clap> {poss} hands over {poss} head",
+                    f"<clap> {n} above {{poss}} head"]
+        return ["<clap>", "<clap> {poss} hands", f"<clap> {n}", f"<clap> {{poss}} hands {n}",
+                "<clap> repeatedly",
                 "<clap> {poss} hands together"]
     if kind == "punch":
         n = _times_phrase(count)
@@ -477,20 +487,24 @@ def _arm_phrases(action: Action) -> list[str]:
         if count == 1:
             return [f"<punch> with {{poss}} {hand} hand", f"<throw> a {hand} punch",
                     f"<punch> forward with the {hand} fist", f"<punch> with the {hand} arm"]
-        return [f"<punch> {n} with {{poss}} {hand} hand", f"<throw> {_NUMBERS.get(count, 'several')} {hand} punches",
+        return [f"<punch> {n} with {{poss}} {hand} hand",
+                f"<throw> {_NUMBERS.get(count, 'several')} {hand} punches",
                 f"<punch> forward with the {hand} fist {n}", f"<punch> repeatedly with the {hand} hand"]
     if kind == "reach":
         if variant == "up":
-            return [f"<reach> up with {{poss}} {hand} hand", f"<reach> for something above with the {hand} hand",
+            return [f"<reach> up with {{poss}} {hand} hand",
+                    f"<reach> for something above with the {hand} hand",
                     f"<stretch> {{poss}} {hand} arm up", f"<reach> upward with the {hand} arm"]
         if variant == "side":
             return [f"<reach> out to the {hand} with {{poss}} {hand} hand", f"<reach> to the {hand} side",
                     f"<stretch> {{poss}} {hand} arm out to the side"]
         if variant == "down":
-            return [f"<reach> down with {{poss}} {hand} hand", f"<bend> down and <reach> with the {hand} hand",
+            return [f"<reach> down with {{poss}} {hand} hand",
+                    f"<bend> down and <reach> with the {hand} hand",
                     f"<reach> toward the ground with {{poss}} {hand} hand"]
         return [f"<reach> forward with {{poss}} {hand} hand", f"<reach> out with the {hand} arm",
-                f"<extend> {{poss}} {hand} arm forward", f"<reach> for something in front with the {hand} hand"]
+                f"<extend> {{poss}} {hand} arm forward",
+                f"<reach> for something in front with the {hand} hand"]
     if kind == "stretch":
         if variant == "out":
             return ["<stretch> {poss} arms out to the sides", "<spread> {poss} arms wide and <stretch>",
@@ -502,7 +516,8 @@ def _arm_phrases(action: Action) -> list[str]:
                 "<stretch> to both sides", "<lean> from side to side with {poss} arms up"]
     if kind == "drink":
         return [f"<drink> from a cup with {{poss}} {hand} hand", f"<take> a drink with the {hand} hand",
-                f"<bring> {{poss}} {hand} hand to {{poss}} mouth", f"<drink> something with {{poss}} {hand} hand"]
+                f"<bring> {{poss}} {hand} hand to {{poss}} mouth",
+                f"<drink> something with {{poss}} {hand} hand"]
     if kind == "throw":
         return [f"<throw> something with {{poss}} {hand} hand", f"<throw> a ball with the {hand} arm",
                 f"<throw> an object overhand with {{poss}} {hand} hand",
@@ -510,11 +525,7 @@ def _arm_phrases(action: Action) -> list[str]:
     raise ValueError(f"no phrases for action kind {kind!r}")
 
 
-_add("ADV", "overhand upward")
-_add("NOUN", "drink")
-_add("ADP", "toward")
-
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Whole captions
 
 _JOIN_2 = (
@@ -524,7 +535,8 @@ _JOIN_2 = (
 )
 _JOIN_3 = (
     ("{a}, {b}, and then {c}", "3sg", "3sg", "3sg"), ("{a}, then {b}, then {c}", "3sg", "3sg", "3sg"),
-    ("first {a}, then {b} and finally {c}", "3sg", "3sg", "3sg"), ("{a} and {b} before {c}", "3sg", "3sg", "ing"),
+    ("first {a}, then {b} and finally {c}", "3sg", "3sg", "3sg"), ("{a} and {b} before {c}", "3sg", "3sg",
+                                                                   "ing"),
     ("{a}, {b} and {c}", "3sg", "3sg", "3sg"),
 )
 _JOIN_4 = (
@@ -533,7 +545,8 @@ _JOIN_4 = (
     ("first {a}, {b}, then {c} and {d}", "3sg", "3sg", "3sg", "3sg"),
 )
 _OVERLAY = (  # (pattern, form of a (the body action), form of b (the arm action))
-    ("{a} while {b}", "3sg", "ing"), ("{b} while {a}", "ing", "3sg"), ("{a} and {b} at the same time", "3sg", "3sg"),
+    ("{a} while {b}", "3sg", "ing"), ("{b} while {a}", "ing", "3sg"), ("{a} and {b} at the same time", "3sg",
+                                                                       "3sg"),
     ("{a}, {b}", "3sg", "ing"),
 )
 

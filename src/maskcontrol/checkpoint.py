@@ -52,10 +52,12 @@ def _fsync_file(path: Path) -> None:
         os.fsync(f.fileno())
 
 
-def _write_component_files(folder: Path, module: nn.Module, config: Any) -> None:
+def _write_component_files(folder: Path, module: nn.Module, config: Any, dtype: torch.dtype | None = None) -> None:
     meta = {"format": FORMAT_VERSION, "component": type(module).__name__, "config": config.to_dict()}
     (folder / CONFIG_NAME).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     state = {name: tensor.detach().contiguous().cpu() for name, tensor in module.state_dict().items()}
+    if dtype is not None:  # e.g. float16 storage; loading casts back to the module's dtype
+        state = {name: t.to(dtype) if t.is_floating_point() else t for name, t in state.items()}
     metadata = {"component": type(module).__name__}
     safetensors.torch.save_file(state, str(folder / WEIGHTS_NAME), metadata=metadata)
     for name in (CONFIG_NAME, WEIGHTS_NAME):
@@ -66,7 +68,9 @@ def _write_component_files(folder: Path, module: nn.Module, config: Any) -> None
 # ----------------------------------------------------------------------------------------- components
 
 
-def save_component(module: nn.Module, config: Any, folder: str | os.PathLike) -> Path:
+def save_component(
+    module: nn.Module, config: Any, folder: str | os.PathLike, *, dtype: torch.dtype | None = None
+) -> Path:
     """Write `config.json` and `model.safetensors` of a component into `folder`, atomically.
 
     The files are written into a fresh temporary folder next to `folder`, which then replaces it. A folder
@@ -85,7 +89,7 @@ def save_component(module: nn.Module, config: Any, folder: str | os.PathLike) ->
     parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{folder.name}.tmp-", dir=parent))
     try:
-        _write_component_files(staging, module, config)
+        _write_component_files(staging, module, config, dtype)
         if folder.exists():
             # Directories cannot be renamed over a non-empty one: move the old one aside, then swap.
             old = Path(tempfile.mkdtemp(prefix=f".{folder.name}.old-", dir=parent))
@@ -107,9 +111,9 @@ def read_component_config(folder: str | os.PathLike) -> tuple[str, dict[str, Any
     if not path.is_file():
         raise InputError(f"{path} not found; a component folder needs {CONFIG_NAME} and {WEIGHTS_NAME}")
     try:
-        meta = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"{path} is not valid JSON ({e}); re-save the component") from None
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError) as e:  # also UnicodeDecodeError, integers of > 4300 digits
+        raise InputError(f"{path} is not valid JSON ({' '.join(str(e).split())[:150]}); re-save the component") from None
     if not isinstance(meta, dict) or not {"component", "config"} <= set(meta):
         raise InputError(f"{path} lacks the 'component' and 'config' entries; re-save the component")
     if meta.get("format") != FORMAT_VERSION:
@@ -136,7 +140,14 @@ def load_component(cls: type[M], folder: str | os.PathLike, *, device: str | tor
         raise InputError(
             f"{weights} is not a readable safetensors file ({type(e).__name__}); re-save it"
         ) from None
-    module = cls(config)
+    bad = [name for name, tensor in state.items() if tensor.is_floating_point() and not tensor.isfinite().all()]
+    if bad:
+        raise InputError(f"{weights} holds NaN or infinite values (in {bad[0]}); re-train or re-save it")
+    try:
+        module = cls(config)
+    except (RuntimeError, MemoryError) as e:  # a config far larger than any real model (allocation failed)
+        raise InputError(f"{folder / CONFIG_NAME}: the config does not fit in memory ({type(e).__name__}); "
+                         "re-save the component") from None
     try:
         module.load_state_dict(state, strict=True)
     except RuntimeError as e:

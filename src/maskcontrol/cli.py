@@ -98,6 +98,47 @@ def cmd_generate(args: argparse.Namespace) -> None:
         _out(f"wrote {path}")
 
 
+def cmd_evaluate(args: argparse.Namespace) -> None:
+    from .evaluation import run_evaluation
+
+    result = run_evaluation(
+        args.protocol, args.data, model_dir=args.model, repeats=args.repeats, density=args.density,
+        limit=args.limit, batch_size=args.batch_size, schedule=args.schedule, seed=args.seed,
+        split=args.split, out=args.out, markdown=args.markdown, evaluator_path=args.evaluator, glove=args.glove,
+        device=args.device, threads=args.threads, multimodality=args.multimodality,
+        progress=not args.no_progress,
+    )
+    _out(result.to_markdown(details=False).rstrip())
+    for path in (args.out, args.markdown):
+        if path:
+            _out(f"wrote {path}")
+
+
+def cmd_app(args: argparse.Namespace) -> None:
+    from .app import launch_app
+
+    launch_app(args.model, host=args.host, port=args.port, max_queue=args.max_queue, allow_paper=args.allow_paper,
+               examples_dir=args.examples)
+
+
+def cmd_timeline(args: argparse.Namespace) -> None:
+    from .timeline import timeline_to_folder
+
+    paths = timeline_to_folder(args.spec, Path(args.out), model_dir=args.model, seed=args.seed,
+                               schedule=args.schedule, video=not args.no_video, device=args.device)
+    for path in paths:
+        _out(f"wrote {path}")
+
+
+def cmd_edit(args: argparse.Namespace) -> None:
+    from .timeline import edit_to_folder
+
+    paths = edit_to_folder(args.motion, args.part, args.text, Path(args.out), span=args.span, model_dir=args.model,
+                           seed=args.seed, schedule=args.schedule, video=not args.no_video, device=args.device)
+    for path in paths:
+        _out(f"wrote {path}")
+
+
 # --------------------------------------------------------------------------------------------------------------
 # data
 
@@ -116,7 +157,7 @@ def cmd_data_stats(args: argparse.Namespace) -> None:
 
 
 def cmd_data_import(args: argparse.Namespace) -> None:
-    from .synth import import_bvh_dataset
+    from .data_import import import_bvh_dataset
 
     count = import_bvh_dataset(Path(args.bvh), Path(args.captions), Path(args.out))
     _out(f"imported {count} clips to {args.out}")
@@ -125,8 +166,20 @@ def cmd_data_import(args: argparse.Namespace) -> None:
 # --------------------------------------------------------------------------------------------------------------
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors (a bad option value, a missing argument) as one line on stderr with exit code 2, like every
+    other bad input; subcommand parsers inherit this class."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"error: {self.prog}: {_one_line(message)} (see {self.prog} --help)\n")
+
+
+def _one_line(text: str) -> str:
+    return str(text).replace("\r", " ").replace("\n", " ")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="maskcontrol", description="Controllable text-to-human-motion generation (MaskControl)."
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
@@ -192,6 +245,63 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu")
     p.set_defaults(handler=cmd_generate)
 
+    p = commands.add_parser("evaluate", help="evaluate a model on a benchmark protocol (paper Tab. 2-5)")
+    p.add_argument("--protocol", required=True, help="t2m, pelvis, left_foot, ..., random, all, cross, "
+                   "all22, tab5, upper_body_edit, hsi_head_height, hsi_barrier, hsi_square")
+    p.add_argument("--data", required=True, help="a dataset folder in the HumanML3D layout")
+    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.add_argument("--repeats", default=None, help="passes over the split (default: the protocol's, 10)")
+    p.add_argument("--density", default=None, help="1, 2, 5, 25%%, all or mixed (default: the protocol's)")
+    p.add_argument("--limit", default=None, help="only the first N samples (smoke runs)")
+    p.add_argument("--batch-size", default="32", help="samples per generation call")
+    p.add_argument("--schedule", default="fast", help="logits optimisation: fast (default), paper or none")
+    p.add_argument("--seed", default="0")
+    p.add_argument("--split", default="test")
+    p.add_argument("--out", default=None, help="write every number as JSON here")
+    p.add_argument("--markdown", default=None, help="write the table(s) as markdown here")
+    p.add_argument("--evaluator", default=None, help="evaluator folder or official finest.tar "
+                   "(default: MODEL/evaluator)")
+    p.add_argument("--glove", default=None, help="GloVe folder (our_vab_*) for the official evaluator")
+    p.add_argument("--multimodality", action="store_true", help="also compute multimodality (expensive)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", default=None, help="torch CPU threads (default: torch's)")
+    p.set_defaults(handler=cmd_evaluate)
+
+    p = commands.add_parser("app", help="serve the web app (Gradio) on this machine")
+    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
+    p.add_argument("--port", type=int, default=7860)
+    p.add_argument("--max-queue", type=int, default=32, help="requests that may wait in the queue")
+    p.add_argument("--allow-paper", action="store_true", help="offer the slow 'paper' optimisation schedule")
+    p.add_argument("--examples", default=None, help="examples folder for the presets (default: ./examples)")
+    p.set_defaults(handler=cmd_app)
+
+    p = commands.add_parser("timeline", help="generate a body-part timeline (prompts per part and span, up to 60 s)")
+    p.add_argument("spec", help="timeline .json: length_seconds and entries {text, part, start, end}")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--schedule", default="fast", help="logits optimisation: fast (default), paper or none")
+    p.add_argument("--no-video", action="store_true", help="skip the mp4")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(handler=cmd_timeline)
+
+    p = commands.add_parser("edit", help="regenerate one body part of a motion from text, keeping the rest")
+    p.add_argument("motion", help="the motion: .npy joints (T, 22, 3) or features (T, 263), or .bvh")
+    p.add_argument("text", help="what the edited part does")
+    p.add_argument("--part", required=True, help="body part: whole_body, lower_body, upper_body, left_arm, "
+                   "right_arm, left_leg, right_leg, spine_head (or several joined by '+')")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--span", type=float, nargs=2, default=None, metavar=("START", "END"),
+                   help="edit only this time span, in seconds (default: the whole motion)")
+    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--schedule", default="fast", help="logits optimisation: fast (default), paper or none")
+    p.add_argument("--no-video", action="store_true", help="skip the mp4")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(handler=cmd_edit)
+
     data = commands.add_parser("data", help="datasets: synthesize, inspect, import").add_subparsers(
         dest="data_command", required=True, metavar="DATA_COMMAND"
     )
@@ -199,7 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.add_argument("--n", type=int, required=True, help="number of clips")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: up to 2)")
     p.set_defaults(handler=cmd_data_synth)
     p = data.add_parser("stats", help="print counts, lengths, speeds, vocabulary and skating of a dataset")
     p.add_argument("dir")
@@ -220,10 +330,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         handler(args)
     except InputError as error:
-        sys.stderr.write(f"error: {error}\n")
+        sys.stderr.write(f"error: {_one_line(error)}\n")
         return 2
     except FileNotFoundError as error:
-        sys.stderr.write(f"error: file not found: {error.filename or error}\n")
+        sys.stderr.write(f"error: file not found: {_one_line(error.filename or error)}\n")
+        return 2
+    except (PermissionError, IsADirectoryError, NotADirectoryError, FileExistsError) as error:
+        sys.stderr.write(f"error: {_one_line(error.strerror or error)}: {_one_line(error.filename)}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")

@@ -104,7 +104,10 @@ class ControlSignal:
 def _number(value, what: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise InputError(f"{what} must be a number, got {value!r}"[:200])
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond the float range
+        raise InputError(f"{what} must be finite, got a number too large") from None
     if not math.isfinite(number):
         raise InputError(f"{what} must be finite, got {value!r}")
     return number
@@ -125,12 +128,18 @@ def _is_integer(value) -> bool:
     return isinstance(value, int) or (math.isfinite(value) and float(value).is_integer())
 
 
+def _clip(number: int) -> str:
+    """An integer for a message: huge ones (user input) shortened."""
+    text = str(number) if abs(number) < 10**30 else f"{float(number):.3g}" if abs(number) < 10**308 else "(huge)"
+    return text
+
+
 def _frame(value, length: int, what: str) -> int:
     if not _is_integer(value):
         raise InputError(f"{what} must be an integer frame index, got {value!r}"[:200])
     frame = int(value)
     if not 0 <= frame < length:
-        raise InputError(f"{what} {frame} is outside the motion (0..{length - 1})")
+        raise InputError(f"{what} {_clip(frame)} is outside the motion (0..{length - 1})")
     return frame
 
 
@@ -139,7 +148,7 @@ def validate_length(length, *, min_frames: int = sk.MIN_FRAMES, max_frames: int 
         raise InputError(f"length must be an integer number of frames, got {length!r}"[:200])
     length = int(length)
     if not min_frames <= length <= max_frames:
-        raise InputError(f"length {length} is outside {min_frames}..{max_frames} frames")
+        raise InputError(f"length {_clip(length)} is outside {min_frames}..{max_frames} frames")
     return length
 
 
@@ -204,12 +213,18 @@ def load_control(path: str | Path, *, length: int | None = None, max_frames: int
     if suffix == ".json":
         try:
             spec = json.loads(path.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as error:
-            raise InputError(f"control file {path} is not valid JSON: {error}") from None
+        except ValueError as error:  # JSONDecodeError, UnicodeDecodeError, an integer of > 4300 digits
+            raise InputError(f"control file {path} is not valid JSON: {' '.join(str(error).split())}"[:300]) from None
         except RecursionError:
             raise InputError(f"control file {path} is nested too deeply") from None
         signal = control_from_spec(spec, length=length, max_frames=max_frames)
     elif suffix == ".npy":
+        from .motion_io import check_npy_header
+
+        try:
+            check_npy_header(path)  # a header that declares more data than the file holds is refused unread
+        except InputError as error:
+            raise InputError(f"cannot read control array {error}") from None
         try:
             dense = np.load(path, allow_pickle=False)
         except (OSError, ValueError, EOFError) as error:

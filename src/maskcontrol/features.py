@@ -237,12 +237,18 @@ class Normalizer:
 
     @classmethod
     def load(cls, path: str | Path) -> Normalizer:
+        from .motion_io import check_npy_header
+
+        try:
+            check_npy_header(Path(path))  # refuses a header declaring more data than the file holds, unread
+        except InputError as error:
+            raise InputError(f"cannot read normalizer {error}") from None
         try:
             stacked = np.load(Path(path), allow_pickle=False)
-        except (OSError, ValueError) as error:
-            raise InputError(f"cannot read normalizer {path}: {error}") from None
-        if stacked.shape != (2, FEATURE_DIM):
-            raise InputError(f"normalizer file {path} must hold an array of shape (2, {FEATURE_DIM})")
+        except (OSError, ValueError, EOFError) as error:
+            raise InputError(f"cannot read normalizer {path}: {' '.join(str(error).split())[:200]}") from None
+        if stacked.shape != (2, FEATURE_DIM) or stacked.dtype.kind not in "fiu":
+            raise InputError(f"normalizer file {path} must hold a numeric array of shape (2, {FEATURE_DIM})")
         return cls(stacked[0], stacked[1])
 
 

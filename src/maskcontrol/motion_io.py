@@ -13,6 +13,7 @@ renamed), so a failed save never leaves a partial file.
 from __future__ import annotations
 
 import io
+import math
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,12 +59,41 @@ def _check_finite_numeric(array: np.ndarray, source: str) -> None:
         raise InputError(f"{source}: contains NaN or infinite values")
 
 
-def _load_npy(path: Path) -> np.ndarray:
-    if path.stat().st_size == 0:
+def check_npy_header(path: Path) -> None:
+    """InputError unless `path` is a .npy file whose header declares no more data than the file holds.
+
+    np.load allocates the declared shape before reading, so a 100-byte file declaring (10**11, 22, 3) would
+    raise MemoryError (or exhaust memory): the header is read and checked first. Object (pickled) arrays pass
+    here; `np.load(allow_pickle=False)` refuses them.
+    """
+    path = Path(path)
+    size = path.stat().st_size
+    if size == 0:
         raise InputError(f"{path}: the file is empty")
     with path.open("rb") as stream:
         if stream.read(6) != b"\x93NUMPY":
             raise InputError(f"{path}: not a readable .npy array (no NumPy header; save arrays with np.save)")
+        stream.seek(0)
+        try:
+            version = np.lib.format.read_magic(stream)
+            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, _, dtype = read(stream)
+        except (ValueError, EOFError, SyntaxError, TypeError, OverflowError, MemoryError) as error:
+            message = " ".join(str(error).split())[:150]
+            raise InputError(f"{path}: not a readable .npy array (bad header: {message})") from None
+        data_bytes = size - stream.tell()
+    if dtype.hasobject:
+        return
+    declared = math.prod(int(n) for n in shape) * dtype.itemsize
+    if declared > data_bytes:
+        raise InputError(
+            f"{path}: not a readable .npy array (truncated or corrupt: the header declares shape {tuple(shape)} "
+            f"of {dtype}, {declared} bytes, the file holds {data_bytes})"[:300]
+        )
+
+
+def _load_npy(path: Path) -> np.ndarray:
+    check_npy_header(path)
     try:
         array = np.load(path, allow_pickle=False)
     except ValueError as error:
@@ -103,6 +133,18 @@ def _classify(array: np.ndarray, source: str) -> tuple[Literal["joints", "featur
     return kind, array
 
 
+def _check_range(joints: np.ndarray, source: str) -> np.ndarray:
+    """Joints finite and within +-MAX_COORDINATE metres (larger is a unit mistake, and overflows float32)."""
+    from .control import MAX_COORDINATE
+
+    if not np.isfinite(joints).all():
+        raise InputError(f"{source}: the joint positions contain NaN or infinite values")
+    if joints.size and np.abs(joints).max() > MAX_COORDINATE:
+        raise InputError(f"{source}: joint positions must be within +-{MAX_COORDINATE:g} m (metres, Y up), "
+                         f"got {np.abs(joints).max():.3g}")
+    return joints
+
+
 def _features_of(joints: np.ndarray) -> np.ndarray:
     features, _ = joints_to_features(joints)
     return features
@@ -133,17 +175,17 @@ def load_motion(path: str | Path, *, fps: float | None = None) -> LoadedMotion:
     if suffix == ".bvh":
         if fps is not None:
             raise InputError(f"{path}: fps applies to .npy inputs only; a .bvh file gives its own Frame Time")
-        joints = read_bvh(path).astype(np.float32)
+        joints = _check_range(read_bvh(path), str(path)).astype(np.float32)
         return LoadedMotion(joints, _features_of(joints), "bvh")
     kind, array = _classify(_load_npy(path), str(path))
     array = array.astype(np.float64)
     resample = fps is not None and abs(fps - sk.FPS) > 1e-9
     if kind == "features":
-        joints = features_to_joints(torch.as_tensor(array)).numpy()
+        joints = _check_range(features_to_joints(torch.as_tensor(array)).numpy(), f"{path} (joints of the features)")
         if not resample:
             return LoadedMotion(joints.astype(np.float32), array.astype(np.float32), "features")
     else:
-        joints = array
+        joints = _check_range(array, str(path))
     if resample:
         joints = resample_joints(joints, float(fps), sk.FPS)
         if joints.shape[0] < 2:

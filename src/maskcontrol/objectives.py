@@ -1029,7 +1029,10 @@ class PythonObjective(BaseObjective):
         object.__setattr__(self, "fn", _import_callable(self.function))
 
     def _loss(self, joints: Tensor, lengths: Tensor) -> Tensor:
-        loss = self.fn(joints, lengths)
+        try:
+            loss = self.fn(joints, lengths)
+        except Exception as error:  # the user's function failed: one line, not a traceback deep in sampling
+            raise InputError(f"user objective {self.function} failed: {_one_line(error)}") from None
         if not isinstance(loss, Tensor) or loss.shape != (joints.shape[0],):
             shape = tuple(loss.shape) if isinstance(loss, Tensor) else type(loss).__name__
             expected = (joints.shape[0],)
@@ -1213,8 +1216,9 @@ def load_objective(
         raise InputError(f"objective spec {path} is larger than {MAX_SPEC_BYTES // (1024 * 1024)} MB")
     try:
         spec = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise InputError(f"objective spec {path} is not valid JSON: {' '.join(str(error).split())}") from None
+    except ValueError as error:  # JSONDecodeError, UnicodeDecodeError, an integer of > 4300 digits
+        message = " ".join(str(error).split())[:200]
+        raise InputError(f"objective spec {path} is not valid JSON: {message}") from None
     except RecursionError:
         raise InputError(f"objective spec {path} is nested too deeply") from None
     return objective_from_spec(spec, length=length, allow_python=allow_python)

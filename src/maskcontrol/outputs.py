@@ -52,6 +52,21 @@ def _atomic_json(path: Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
+def check_out_dir(out_dir: str | Path) -> Path:
+    """InputError unless `out_dir` is a folder or can become one (checked before anything is generated)."""
+    from .errors import InputError
+
+    out_dir = Path(out_dir)
+    for folder in (out_dir, *out_dir.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                raise InputError(f"output folder {out_dir}: {folder} exists and is not a folder")
+            if not os.access(folder, os.W_OK | os.X_OK):
+                raise InputError(f"output folder {out_dir}: {folder} is not writable")
+            break
+    return out_dir
+
+
 def write_motion_folder(
     out_dir: Path,
     joints: np.ndarray,
@@ -68,6 +83,7 @@ def write_motion_folder(
     """Write one motion's files into out_dir and return their paths (the report last)."""
     from .render import plot_top_view, render_animation
 
+    check_out_dir(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     targets = signal.as_dense(len(joints)) if signal is not None else None
     written = []
@@ -120,6 +136,7 @@ def generate_to_folder(
     from .pipeline import MaskControlPipeline, validate_texts
 
     validate_texts([text])
+    check_out_dir(out_dir)
     if isinstance(num_samples, bool) or not 1 <= int(num_samples) <= 64:
         raise InputError("num-samples must be between 1 and 64")
     signal = load_control(control, length=length) if control is not None else None

@@ -59,8 +59,20 @@ def validate_texts(texts: Sequence[str]) -> list[str]:
             raise InputError("a text prompt must be a non-empty string")
         if len(text) > MAX_TEXT_CHARS:
             raise InputError(f"a text prompt must be at most {MAX_TEXT_CHARS} characters, got {len(text)}")
+        check_text_characters(text, "a text prompt")
         out.append(text.strip())
     return out
+
+
+def check_text_characters(text: str, what: str = "a text prompt") -> None:
+    """InputError for control characters (other than tab / newline / carriage return) and for lone surrogates
+    (undecodable bytes on the command line). Any other Unicode text (accents, CJK, emoji) is fine."""
+    for index, char in enumerate(text):
+        code = ord(char)
+        if 0xD800 <= code <= 0xDFFF:
+            raise InputError(f"{what} is not valid UTF-8 (an undecodable byte at character {index})")
+        if (code < 0x20 and char not in "\t\n\r") or 0x7F <= code <= 0x9F:
+            raise InputError(f"{what} contains the control character U+{code:04X} at character {index}")
 
 
 def validate_lengths(lengths: Sequence[int], count: int) -> list[int]:
@@ -77,6 +89,25 @@ def validate_lengths(lengths: Sequence[int], count: int) -> list[int]:
             raise InputError(f"length {length} is outside {sk.MIN_FRAMES}..{sk.MAX_FRAMES} frames")
         out.append(int(length) // sk.UNIT_LENGTH * sk.UNIT_LENGTH)
     return out
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """A torch device that exists here: InputError for an unknown name or an absent GPU."""
+    try:
+        device = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise InputError(f"unknown device {str(device)[:40]!r}; use cpu, cuda or cuda:N") from None
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise InputError(f"device {str(device)!r} asked for, but no CUDA GPU is available here; use cpu")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise InputError(f"device {str(device)!r}: only {torch.cuda.device_count()} CUDA GPU(s) here")
+    elif device.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise InputError("device 'mps' asked for, but MPS is not available here; use cpu")
+    elif device.type != "cpu":
+        raise InputError(f"unsupported device {str(device)!r}; use cpu, cuda or cuda:N")
+    return device
 
 
 class MaskControlPipeline:
@@ -123,9 +154,12 @@ class MaskControlPipeline:
         """Load a model folder (default: the bundled model). Components that are absent stay None
         (residual, control); tokenizer and transformer are required."""
         model_dir = Path(model_dir) if model_dir is not None else default_model_dir()
+        device = resolve_device(device)
         if not model_dir.is_dir():
             raise InputError(f"model folder not found: {model_dir}")
         info = read_pipeline_info(model_dir)
+        if not isinstance(info, dict) or not isinstance(info.get("text_encoder", "minilm"), str):
+            raise InputError(f"{model_dir / PIPELINE_FILE} must be an object with a text_encoder name")
         normalizer = Normalizer.load(model_dir / NORMALIZER_FILE) if (model_dir / NORMALIZER_FILE).is_file() else None
         if normalizer is None:
             raise InputError(f"{model_dir / NORMALIZER_FILE} not found")
@@ -139,17 +173,18 @@ class MaskControlPipeline:
         return cls(tokenizer, transformer, residual, normalizer, control_branch=control,
                    text_encoder=text_encoder or info.get("text_encoder", "minilm"), device=device)
 
-    def save_pretrained(self, model_dir: str | Path) -> None:
+    def save_pretrained(self, model_dir: str | Path, *, dtype: torch.dtype | None = None) -> None:
+        """Write the pipeline folder; `dtype=torch.float16` stores weights in half precision (loaded as fp32)."""
         model_dir = Path(model_dir)
         model_dir.mkdir(parents=True, exist_ok=True)
         self.normalizer.save(model_dir / NORMALIZER_FILE)
         write_pipeline_info(model_dir, {"format": 1, "text_encoder": self.text_encoder_spec})
-        save_component(self.tokenizer, self.tokenizer.config, model_dir / "tokenizer")
-        save_component(self.transformer, self.transformer.config, model_dir / "transformer")
+        save_component(self.tokenizer, self.tokenizer.config, model_dir / "tokenizer", dtype=dtype)
+        save_component(self.transformer, self.transformer.config, model_dir / "transformer", dtype=dtype)
         if self.residual is not None:
-            save_component(self.residual, self.residual.config, model_dir / "residual")
+            save_component(self.residual, self.residual.config, model_dir / "residual", dtype=dtype)
         if self.control_branch is not None:
-            save_component(self.control_branch, self.control_branch.config, model_dir / "control")
+            save_component(self.control_branch, self.control_branch.config, model_dir / "control", dtype=dtype)
 
     # ---------------------------------------------------------------------------------------------- generation
 
@@ -179,6 +214,9 @@ class MaskControlPipeline:
         """
         texts = validate_texts(texts)
         lengths = validate_lengths(lengths, len(texts))
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
+                                 or not -(2**63) <= int(seed) < 2**63):
+            raise InputError(f"seed must be an integer in -2**63..2**63-1, got {str(seed)[:40]}")
         controls = self._controls(control, lengths)
         generator = torch.Generator(device=self.device)
         generator.manual_seed(int(seed) if seed is not None else int(torch.randint(2**31, (1,))))

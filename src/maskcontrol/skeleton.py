@@ -121,20 +121,21 @@ BODY_PARTS: dict[str, tuple[int, ...]] = {
 
 def joint_id(joint: int | str) -> int:
     """Resolve a joint given by id or name (case-insensitive, '-'/' ' accepted for '_') to its id."""
+    shown = repr(joint) if len(repr(joint)) <= 60 else repr(joint)[:57] + "..."  # user input: keep it short
     if isinstance(joint, bool):
-        raise ValueError(f"unknown joint {joint!r}")
+        raise ValueError(f"unknown joint {shown}")
     if isinstance(joint, int | np.integer):
         if 0 <= int(joint) < NUM_JOINTS:
             return int(joint)
-        raise ValueError(f"joint id {joint} out of range 0..{NUM_JOINTS - 1}")
+        raise ValueError(f"joint id {shown} out of range 0..{NUM_JOINTS - 1}")
     if isinstance(joint, str):
         key = joint.strip().lower().replace("-", "_").replace(" ", "_")
         if key in JOINT_IDS:
             return JOINT_IDS[key]
-        if key.isdigit():
+        if key.isascii() and key.isdigit() and len(key) <= 6:
             return joint_id(int(key))
-        raise ValueError(f"unknown joint {joint!r}; known joints: {', '.join(JOINT_NAMES)}")
-    raise ValueError(f"unknown joint {joint!r}")
+        raise ValueError(f"unknown joint {shown}; known joints: {', '.join(JOINT_NAMES)}")
+    raise ValueError(f"unknown joint {shown}")
 
 
 def bone_lengths(joints: np.ndarray) -> np.ndarray:

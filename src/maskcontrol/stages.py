@@ -42,9 +42,14 @@ def read_pipeline_info(model_dir: Path) -> dict:
     if not path.is_file():
         raise InputError(f"{path} not found; train the tokenizer first (maskcontrol train tokenizer)")
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise InputError(f"{path} is not valid JSON: {error}") from None
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as error:  # JSONDecodeError, UnicodeDecodeError, huge integers
+        raise InputError(f"{path} is not valid JSON: {' '.join(str(error).split())[:200]}") from None
+    except RecursionError:
+        raise InputError(f"{path} is nested too deeply") from None
+    if not isinstance(info, dict):
+        raise InputError(f"{path} must hold a JSON object")
+    return info
 
 
 def write_pipeline_info(model_dir: Path, info: dict) -> None:
@@ -85,7 +90,14 @@ class _TextStage:
         self.dataset = TextMotionDataset(data_dir, "train", normalizer=self.normalizer, with_joints=with_joints)
         self.val_dataset = TextMotionDataset(data_dir, "val", normalizer=self.normalizer, with_joints=with_joints)
         self.text = CachedTextEncoder(load_text_encoder(info.get("text_encoder", "minilm")))
+        # Encoding every caption takes minutes on a CPU: keep the vectors beside the training state.
+        cache = self.model_dir / "training_state" / f"text_cache_{info.get('text_encoder', 'minilm').split(':')[0]}.pt"
+        if cache.is_file():
+            self.text.load(cache)
+        before = len(self.text)
         self.text.precompute(self.dataset.captions() + self.val_dataset.captions())
+        if len(self.text) > before:
+            self.text.save(cache)
         self.batch_size = batch_size
 
     def cond(self, captions: list[str], device: torch.device) -> Tensor:
@@ -150,7 +162,24 @@ class TokenizerStage:
 # ----------------------------------------------------------------------------------------------- transformers
 
 
-class TransformerStage(_TextStage):
+class _TokenModelStage(_TextStage):
+    """A transformer stage: `_loss(module, batch, generator) -> LossOutput`; validation: CE and accuracy."""
+
+    def parameters(self):
+        return self.module.parameters()
+
+    def training_step(self, module: nn.Module, batch: dict, generator: torch.Generator):
+        out = self._loss(module, batch, generator)
+        return out.loss, {"acc": out.accuracy.item()}
+
+    def validate(self) -> dict[str, float]:
+        generator = torch.Generator().manual_seed(0)
+        losses = [self._loss(self.module, b, generator) for b in _validation_items(self.val_dataset, 32)]
+        return {"val_ce": sum(x.loss.item() for x in losses) / len(losses),
+                "val_acc": sum(x.accuracy.item() for x in losses) / len(losses)}
+
+
+class TransformerStage(_TokenModelStage):
     """Base-layer masked transformer; validation: masked-token cross-entropy and accuracy."""
 
     def __init__(self, data_dir: Path, model_dir: Path, config: TransformerConfig, *, loss_on: str = "masked"):
@@ -161,9 +190,6 @@ class TransformerStage(_TextStage):
         self.module = MaskedTransformer(config)
         self.loss_on = loss_on
 
-    def parameters(self):
-        return self.module.parameters()
-
     def _loss(self, module: nn.Module, batch: dict, generator: torch.Generator):
         device = next(self.module.parameters()).device
         features, lengths = batch["features"].to(device), batch["length"].to(device)
@@ -173,18 +199,9 @@ class TransformerStage(_TextStage):
         return masked_lm_loss(logits, inputs.targets, is_masked=inputs.is_masked, valid=inputs.valid,
                               loss_on=self.loss_on)
 
-    def training_step(self, module: nn.Module, batch: dict, generator: torch.Generator):
-        out = self._loss(module, batch, generator)
-        return out.loss, {"acc": float(out.accuracy)}
-
-    def validate(self) -> dict[str, float]:
-        generator = torch.Generator().manual_seed(0)
-        losses = [self._loss(self.module, b, generator) for b in _validation_items(self.val_dataset, 32)]
-        return {"val_ce": sum(float(x.loss) for x in losses) / len(losses),
-                "val_acc": sum(float(x.accuracy) for x in losses) / len(losses)}
 
 
-class ResidualStage(_TextStage):
+class ResidualStage(_TokenModelStage):
     """Residual transformer for quantizer layers 1..Q-1; validation: cross-entropy and accuracy."""
 
     def __init__(self, data_dir: Path, model_dir: Path, config: ResidualTransformerConfig):
@@ -196,9 +213,6 @@ class ResidualStage(_TextStage):
         self.config = config
         self.module = ResidualTransformer(config)
 
-    def parameters(self):
-        return self.module.parameters()
-
     def _loss(self, module: nn.Module, batch: dict, generator: torch.Generator):
         device = next(self.module.parameters()).device
         features, lengths = batch["features"].to(device), batch["length"].to(device)
@@ -209,15 +223,6 @@ class ResidualStage(_TextStage):
         valid = lengths_to_valid(tokens, codes.shape[1])
         return masked_lm_loss(logits, targets, is_masked=valid, valid=valid, loss_on="all")
 
-    def training_step(self, module: nn.Module, batch: dict, generator: torch.Generator):
-        out = self._loss(module, batch, generator)
-        return out.loss, {"acc": float(out.accuracy)}
-
-    def validate(self) -> dict[str, float]:
-        generator = torch.Generator().manual_seed(0)
-        losses = [self._loss(self.module, b, generator) for b in _validation_items(self.val_dataset, 32)]
-        return {"val_ce": sum(float(x.loss) for x in losses) / len(losses),
-                "val_acc": sum(float(x.accuracy) for x in losses) / len(losses)}
 
 
 # ----------------------------------------------------------------------------------------------- control

@@ -1,27 +1,29 @@
 """Procedural text-motion data: kinematic motion synthesis on the canonical HumanML3D skeleton.
 
-The project cannot ship HumanML3D, so this module writes its own dataset in the exact HumanML3D layout. A clip is a
-*program*: 1-4 segments in sequence (walk, turn, jump, wave, ...; legs and arms may do different things), sampled
-from a per-clip seeded generator together with a body *style* (height, step length, cadence, arm swing, posture).
+The project cannot ship HumanML3D, so this module writes its own dataset in the exact HumanML3D layout. A clip
+is a *program*: 1-4 segments in sequence (walk, turn, jump, wave, ...; legs and arms may do different things),
+sampled from a per-clip seeded generator together with a body *style* (height, step length, cadence, arm
+swing, posture).
 
-How a program becomes joints (all vectorised over frames; loops run over segments, steps and joints only):
-  1. every segment writes per-frame channels (support-path velocity and turn rate, pelvis height and offset, torso
-     and head angles, hand targets, gait parameters); the channels are cross-faded at segment boundaries
-     (`_blend_parts`) and the path velocities low-pass filtered, so poses and root velocity never jump;
+How a program becomes joints (vectorised over frames; loops run over segments, steps and joints only):
+  1. every segment writes per-frame channels (support-path velocity and turn rate, pelvis height and offset,
+     torso and head angles, hand targets, gait parameters); the channels are cross-faded at segment
+     boundaries (`_blend_parts`) and the path velocities low-pass and rate limited, so poses and root
+     velocity never jump;
   2. the support path (root xz and heading) is integrated from the velocities;
-  3. a footstep planner walks through time: during gait it places each foot under the hip at mid-stance along the
-     path, after gait it closes the stance, and scripted segments (kicks, jumps, hops) insert their own foot
-     events. Every foot is then either planted (fixed on the ground, rolling over heel or toe) or in a swing
-     between two plants, so planted feet never slide;
-  4. the pelvis height is lowered wherever a leg could not reach its foot, so the legs never over-stretch;
-  5. forward kinematics over PARENTS (arms follow the spine) builds pelvis, spine, head, collars and shoulders;
-     analytic two-bone IK solves hip-knee-ankle (knees bend forward, toward the foot) and shoulder-elbow-wrist
-     (to hand targets); the toe (HumanML3D 'foot' joint) is rigid with the ankle;
+  3. a footstep planner walks through time: during gait it places each foot under the hip along the path,
+     after gait it closes the stance, and scripted segments (kicks, jumps, hops) insert their own foot events.
+     Every foot is either planted (fixed on the floor, rolling over heel or toe) or in a swing between two
+     plants, so planted feet never slide;
+  4. the pelvis is lowered wherever a leg could not reach its planted foot, so legs never over-stretch;
+  5. forward kinematics over PARENTS (the arms follow the spine) builds pelvis, spine, head, collars and
+     shoulders; analytic two-bone IK solves hip-knee-ankle (knees bend forward, toward the foot) and
+     shoulder-elbow-wrist (to hand targets); the toe (HumanML3D 'foot' joint) is rigid with the ankle;
   6. `features.joints_to_features` turns the joints into the 263-d features, and the saved joints are
      `features_to_joints` of the saved features.
 
-Conventions: metres, Y up, the body faces +Z at heading 0 and its left is +X; heading (yaw) grows about +Y, so a
-positive turn is a turn to the left (counter-clockwise seen from above). `side` is +1 for left, -1 for right.
+Conventions: metres, Y up, the body faces +Z at heading 0 and its left is +X; heading (yaw) grows about +Y, so
+a positive turn is a turn to the left (counter-clockwise seen from above). `side` is +1 for left, -1 for right.
 """
 
 from __future__ import annotations
@@ -42,14 +44,14 @@ from . import skeleton as sk
 from .captions import CaptionLine, describe
 from .errors import InputError
 
-GENERATOR_VERSION = "1.0"
+GENERATOR_VERSION = "1.1"
 FPS = sk.FPS
 DT = 1.0 / FPS
 GRAVITY = 9.81
 LEFT, RIGHT = 0, 1
 SIDES = (1.0, -1.0)  # lateral sign of the left / right limb (+X is the body's left)
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # The rig: canonical bone lengths with a natural rest posture
 
 
@@ -58,9 +60,9 @@ def _unit(vector: Sequence[float]) -> np.ndarray:
     return array / np.linalg.norm(array)
 
 
-# Rest directions (body frame: x left, y up, z forward) of the bones whose pose comes from rotations; legs and arms
-# are placed by IK and only need their lengths. Close to the mean posture of real HumanML3D clips (S-shaped
-# spine, head forward of the neck, collars rising to the shoulders).
+# Rest directions (body frame: x left, y up, z forward) of the bones whose pose comes from rotations; legs and
+# arms are placed by IK and only need their lengths. Close to the mean posture of real HumanML3D clips
+# (S-shaped spine, head forward of the neck, collars rising to the shoulders).
 _REST_DIRECTIONS: dict[int, np.ndarray] = {
     sk.LEFT_HIP: _unit([0.56, -0.82, 0.05]),
     sk.RIGHT_HIP: _unit([-0.56, -0.82, 0.05]),
@@ -101,7 +103,7 @@ def _foot_points(foot: int) -> tuple[np.ndarray, np.ndarray]:
 FOOT_TOE = (_foot_points(LEFT)[0], _foot_points(RIGHT)[0])
 FOOT_HEEL = (_foot_points(LEFT)[1], _foot_points(RIGHT)[1])
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Small maths (numpy, vectorised over frames)
 
 
@@ -253,7 +255,7 @@ def _two_bone_ik(
     return middle, end
 
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Style and programs
 
 
@@ -296,7 +298,7 @@ class Style:
 
 @dataclass(frozen=True)
 class Action:
-    """One thing a body does: a kind from MOTION_KINDS / ARM_KINDS and its parameters."""
+    """One thing a body does: a kind (MOTION_KINDS for a segment, ARM_KINDS for an arm layer) and parameters."""
 
     kind: str
     params: dict[str, Any] = field(default_factory=dict)
@@ -324,7 +326,7 @@ class Program:
         return sum(segment.frames for segment in self.segments)
 
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Per-segment channels
 
 
@@ -349,7 +351,7 @@ class Gait:
     travel: tuple[float, float] = (0.08, 0.86)  # swing fractions within which the foot travels horizontally
     skew: float = 0.65  # swing lift ~ sin^2(pi u^skew): < 1 peaks early
     max_apart: float = 0.55  # widest lateral distance between the feet (m)
-    max_step: float = 0.9  # longest step (m): when the body moves faster than the cadence allows, steps quicken
+    max_step: float = 0.9  # longest step (m): a body moving faster than the cadence allows quickens the steps
 
 
 @dataclass
@@ -387,7 +389,8 @@ def _rest_hands(style: Style) -> np.ndarray:
 
 
 def _arm_pose(swing: np.ndarray | float, abduct: float, elbow: np.ndarray | float, arm: int) -> tuple:
-    """Wrist offset (..., 3) and elbow pole (..., 3) of an arm hanging with a forward swing angle and elbow bend."""
+    """Wrist offset (..., 3) and elbow pole (..., 3) of an arm hanging with a forward swing angle and elbow
+    bend."""
     swing = np.asarray(swing, dtype=np.float64)
     elbow = np.broadcast_to(np.asarray(elbow, dtype=np.float64), swing.shape)
     side = SIDES[arm]
@@ -425,7 +428,7 @@ def _base_track(n: int, style: Style) -> Track:
     )
 
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Feet: plants, swings, the footstep planner and the per-frame foot trajectories
 
 
@@ -449,10 +452,9 @@ class Swing:
     """A foot in the air from t0 (lift-off) to t1 (touch-down), between two plants.
 
     kind "step": minimum-jerk travel with a lift; "jump": travel plus a ballistic rise; "custom": `path` gives
-    (ankle (n, 3), yaw (n,), pitch (n,)) for times (n,). The stance before lift-off rolls the foot to `lift_pitch`
-    over `roll_out` seconds (about the toe if pitch > 0), the stance after touch-down rolls from `land_pitch` to
-    flat over `roll_in` seconds (about the heel if pitch < 0, the toe if > 0).
-    """
+    (ankle (n, 3), yaw (n,), pitch (n,)) for times (n,). The stance before lift-off rolls the foot to
+    `lift_pitch` over `roll_out` seconds (about the toe if pitch > 0), the stance after touch-down rolls from
+    `land_pitch` to flat over `roll_in` seconds (about the heel if pitch < 0, the toe if > 0)."""
 
     foot: int
     t0: float
@@ -515,7 +517,8 @@ def ideal_plant(path: Path2D, foot: int, t: float, width: float, toe_out: float)
     """Where a foot stands when the body is at its path pose at time t: beside the path, toes turned out."""
     (x, z), heading = path.at(t)
     side = SIDES[foot]
-    return Plant(x + side * width * math.cos(heading), z - side * width * math.sin(heading), heading + side * toe_out)
+    return Plant(x + side * width * math.cos(heading), z - side * width * math.sin(heading),
+                 heading + side * toe_out)
 
 
 def _deviation(a: Plant, b: Plant) -> float:
@@ -523,7 +526,8 @@ def _deviation(a: Plant, b: Plant) -> float:
     return math.hypot(a.x - b.x, a.z - b.z) + 0.2 * abs(turn)
 
 
-def _separate(target: Plant, other: Plant, foot: int, heading: float, minimum: float, maximum: float) -> Plant:
+def _separate(target: Plant, other: Plant, foot: int, heading: float, minimum: float,
+              maximum: float) -> Plant:
     """Keep a landing foot on its own side of the other foot (no crossing), at most `maximum` apart."""
     left_x, left_z = math.cos(heading), -math.sin(heading)
     lateral = (target.x - other.x) * left_x + (target.z - other.z) * left_z
@@ -534,7 +538,8 @@ def _separate(target: Plant, other: Plant, foot: int, heading: float, minimum: f
 
 
 def _limit_stride(start: Plant, target: Plant, path: Path2D, land: float, gait: Gait) -> Plant:
-    """Shorten a step that would be longer than the gait's stride at the path's current speed (gait starts)."""
+    """Shorten a step that would be longer than the gait's stride at the path's current speed (gait
+    starts)."""
     (x0, z0), _ = path.at(land)
     (x1, z1), _ = path.at(land + DT)
     speed = math.hypot(x1 - x0, z1 - z0) * FPS
@@ -547,7 +552,7 @@ def _limit_stride(start: Plant, target: Plant, path: Path2D, land: float, gait: 
     return Plant(start.x + dx * scale, start.z + dz * scale, target.yaw)
 
 
-FRONT_FOOT_REACH = 0.56  # m: a landing foot lands at most this far from the path point under the body
+FRONT_FOOT_REACH = 0.44  # m: a landing foot lands at most this far from the path point under the body
 
 
 def _within_reach(target: Plant, path: Path2D, land: float, width: float) -> Plant:
@@ -575,7 +580,8 @@ def _foot_apply(yaw: np.ndarray | float, pitch: np.ndarray, vector: np.ndarray) 
 
 
 def _rolled_ankle(plant: Plant, pitch: np.ndarray, foot: int) -> np.ndarray:
-    """Ankle positions (n, 3) of a planted foot rolled by pitch (n,): about the toe if pitch > 0, else the heel."""
+    """Ankle positions (n, 3) of a planted foot rolled by pitch (n,): about the toe if pitch > 0, else the
+    heel."""
     pitch = np.atleast_1d(np.asarray(pitch, dtype=np.float64))
     pivot_local = np.where((pitch > 0)[:, None], FOOT_TOE[foot], FOOT_HEEL[foot])  # (n, 3)
     pivot_world = plant.ankle() + _foot_apply(plant.yaw, np.zeros_like(pitch), pivot_local)
@@ -613,16 +619,19 @@ def _swing_frames(swing: Swing, times: np.ndarray) -> tuple[np.ndarray, np.ndarr
         ankle = a0 + (a1 - a0) * _minjerk(u)[:, None]
         tau = times - swing.t0
         rise_speed = 0.5 * GRAVITY * (swing.t1 - swing.t0)
-        ankle[:, 1] += np.maximum(rise_speed * tau - 0.5 * GRAVITY * tau**2, 0.0) + swing.lift * np.sin(np.pi * u) ** 2
+        ankle[:, 1] += np.maximum(rise_speed * tau - 0.5 * GRAVITY * tau**2,
+                                  0.0) + swing.lift * np.sin(np.pi * u) ** 2
         pitch = swing.lift_pitch + (swing.land_pitch - swing.lift_pitch) * _smoothstep(u)
     else:
         # The foot leaves and meets the floor almost vertically: travel starts and ends very gently (zero
-        # velocity, acceleration and jerk), the lift peaks early, and the toe-off roll unwinds in the first half.
+        # velocity, acceleration and jerk), the lift peaks early, and the toe-off roll unwinds in the first
+        # half.
         travel = _ease7((u - swing.travel[0]) / (swing.travel[1] - swing.travel[0]))
         ankle = a0 + (a1 - a0) * travel[:, None]
         ankle[:, 1] += swing.lift * np.sin(np.pi * u**swing.skew) ** 2
-        pitch = swing.lift_pitch * (1.0 - _smoothstep(2.0 * u)) + swing.land_pitch * _smoothstep(2.0 * u - 1.0)
-        yaw = swing.start.yaw + float(_wrap(swing.end.yaw - swing.start.yaw)) * travel  # the toe turns in the air
+        unroll, reach_down = _smoothstep(2.0 * u), _smoothstep(2.0 * u - 1.0)
+        pitch = swing.lift_pitch * (1.0 - unroll) + swing.land_pitch * reach_down
+        yaw = swing.start.yaw + float(_wrap(swing.end.yaw - swing.start.yaw)) * travel  # turns in the air
         return ankle, yaw, pitch
     yaw = swing.start.yaw + float(_wrap(swing.end.yaw - swing.start.yaw)) * _smoothstep(u)
     return ankle, yaw, pitch
@@ -692,8 +701,10 @@ def _step_swing(foot: int, t0: float, start: Plant, end: Plant, gait: Gait, styl
 _BLENDED_GAIT_FIELDS = ("period", "swing", "lift", "lift_pitch", "land_pitch", "width", "place")
 
 
-def _blended_gait_fields(gait_ids: np.ndarray, gaits: Sequence[Gait], sigma: float = 6.0) -> dict[str, np.ndarray]:
-    """Per-frame numeric gait parameters (N,), eased across gait changes (walk -> run changes cadence gradually)."""
+def _blended_gait_fields(gait_ids: np.ndarray, gaits: Sequence[Gait], sigma: float = 6.0) -> dict[str,
+                                                                                                  np.ndarray]:
+    """Per-frame numeric gait parameters (N,), eased across gait changes (walk -> run changes cadence
+    gradually)."""
     valid = np.flatnonzero(gait_ids >= 0)
     if len(valid) == 0:
         return {}
@@ -734,7 +745,8 @@ def plan_feet(
     style: Style,
     rng: np.random.Generator,
 ) -> tuple[list[list[Swing]], list[Plant]]:
-    """Footsteps over the whole timeline: gait steps, closing steps after gait, and the scripted segments' swings.
+    """Footsteps over the whole timeline: gait steps, closing steps after gait, and the scripted segments'
+    swings.
 
     Returns the swings of each foot (time-ordered) and the initial plants.
     """
@@ -786,7 +798,8 @@ def plan_feet(
                 continue
             land = t + duration
             stance = max(2.0 * gait.period - duration, 0.12)
-            target = ideal_plant(path, foot, min(land + gait.place * stance, t_end), gait.width, style.toe_out)
+            target = ideal_plant(path, foot, min(land + gait.place * stance, t_end), gait.width,
+                                 style.toe_out)
             target = _separate(target, plants[1 - foot], foot, path.at(land)[1], 0.09, gait.max_apart)
             target = _limit_stride(plants[foot], target, path, land, gait)
             target = _within_reach(target, path, land, gait.width)
@@ -795,7 +808,8 @@ def plan_feet(
                 plants[foot] = target
                 free[foot] = land
             next_foot = 1 - foot
-            # The next foot lifts after it has landed and, while walking, after this foot has landed (double support).
+            # The next foot lifts after it has landed and, while walking, after this foot has landed (double
+            # support).
             earliest = max(free[next_foot] + 0.05, land if gait.swing < 1.0 else t + 0.05)
             t = _next_lift(path, plants[next_foot], t + gait.period, earliest)
             continue
@@ -827,8 +841,7 @@ def plan_feet(
     return swings, initial
 
 
-
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Body assembly: hierarchical FK for the trunk, two-bone IK for the limbs
 
 
@@ -876,9 +889,8 @@ def _limit_pelvis_height(
 ) -> np.ndarray:
     """Lower the pelvis (N,) wherever a leg could not reach its planted foot (smoothly).
 
-    A foot in the air constrains the pelvis less and less over its first and last frames of swing (it is raised
-    toward the hip instead, see `_reachable_swing`).
-    """
+    A foot in the air constrains the pelvis less and less over its first and last frames of swing (it is
+    raised toward the hip instead, see `_reachable_swing`)."""
     limit = np.full_like(desired, np.inf)
     for foot, hip in ((LEFT, sk.LEFT_HIP), (RIGHT, sk.RIGHT_HIP)):
         hip_offset = _apply(pelvis_rot, REST_OFFSETS[hip])  # (N, 3)
@@ -895,29 +907,22 @@ def _limit_pelvis_height(
 
 
 def _reachable_swing(hip: np.ndarray, track: FootTrack, reach: float) -> np.ndarray:
-    """Ankle targets (N, 3) with the airborne ones the leg cannot reach brought within reach.
+    """Ankle targets (N, 3): an airborne foot out of reach behind the hip is raised until the leg reaches it.
 
-    A foot left behind the hip is raised (the knee folds: a heel kick); a foot ahead of the hip is held back
-    horizontally at its height (it has not arrived yet).
+    Behind the hip the knee folds (a heel kick); the horizontal offset is kept up to 0.97 of the reach. A foot
+    out of reach ahead is left to the IK, which stretches the leg toward it (reaching for the next step).
     """
     target = track.ankle.copy()
     delta = target - hip
-    far = track.airborne & (np.linalg.norm(delta, axis=-1) > reach)
+    behind = delta[:, 0] * np.sin(track.yaw) + delta[:, 2] * np.cos(track.yaw) < 0
+    far = track.airborne & behind & (np.linalg.norm(delta, axis=-1) > reach)
     if not far.any():
         return target
     horizontal = np.hypot(delta[:, 0], delta[:, 2])
-    ahead = delta[:, 0] * np.sin(track.yaw) + delta[:, 2] * np.cos(track.yaw) > 0
-    limit = 0.97 * reach
-    # Behind: keep the horizontal offset (at most `limit`), raise the foot until it is in reach.
-    scale = np.minimum(1.0, limit / np.maximum(horizontal, 1e-9))
+    scale = np.minimum(1.0, 0.97 * reach / np.maximum(horizontal, 1e-9))
     raised = hip + np.stack([delta[:, 0] * scale, np.zeros_like(scale), delta[:, 2] * scale], -1)
     raised[:, 1] = hip[:, 1] - np.sqrt(np.maximum(reach**2 - (horizontal * scale) ** 2, 0.0))
-    # Ahead: keep the height (not above the hip), shorten the horizontal offset.
-    drop = np.minimum(np.abs(delta[:, 1]), limit)
-    shrink = np.sqrt(np.maximum(limit**2 - drop**2, 0.0)) / np.maximum(horizontal, 1e-9)
-    held = hip + np.stack([delta[:, 0] * shrink, -drop, delta[:, 2] * shrink], -1)
-    fixed = np.where(ahead[:, None], held, raised)
-    target[far] = fixed[far]
+    target[far] = raised[far]
     return target
 
 
@@ -984,7 +989,8 @@ def assemble_body(timeline: Timeline, style: Style) -> np.ndarray:
     follow = timeline.follow
     arm_frame = _rot_y(chest_yaw) @ _rot_x(follow * chest_pitch) @ _rot_z(-follow * chest_side)
     for arm, (shoulder, elbow, wrist) in enumerate(
-        ((sk.LEFT_SHOULDER, sk.LEFT_ELBOW, sk.LEFT_WRIST), (sk.RIGHT_SHOULDER, sk.RIGHT_ELBOW, sk.RIGHT_WRIST))
+        ((sk.LEFT_SHOULDER, sk.LEFT_ELBOW, sk.LEFT_WRIST), (sk.RIGHT_SHOULDER, sk.RIGHT_ELBOW,
+                                                            sk.RIGHT_WRIST))
     ):
         rel = hands[:, arm]
         length = np.linalg.norm(rel, axis=-1, keepdims=True)
@@ -1003,12 +1009,13 @@ def assemble_body(timeline: Timeline, style: Style) -> np.ndarray:
         track = feet[foot]
         target = _reachable_swing(joints[:, hip], track, LEG_REACH[foot])
         knee_pole = _apply(_rot_y(track.yaw - SIDES[foot] * 0.1), np.array([0.0, 0.5, 1.0]))
-        joints[:, knee], joints[:, ankle] = _two_bone_ik(joints[:, hip], target, knee_pole, THIGH[foot], SHIN[foot])
+        joints[:, knee], joints[:, ankle] = _two_bone_ik(joints[:, hip], target, knee_pole, THIGH[foot],
+                                                         SHIN[foot])
         joints[:, toe] = joints[:, ankle] + _foot_apply(track.yaw, track.pitch, FOOT_TOE[foot])
     return joints
 
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Motion primitives: each writes a Track for its segment
 
 LOCOMOTION_KINDS = ("walk", "jog", "run", "walk_backward", "sidestep", "turn_in_place", "walk_turn")
@@ -1030,7 +1037,8 @@ def _times(n: int) -> np.ndarray:
 def _bell_rate(n: int, total: float, start: float = 0.0, end: float = 1.0) -> np.ndarray:
     """A rate (n,) whose integral over the segment is `total`, shaped sin^2 over [start, end] (fractions)."""
     u = (np.arange(n) + 0.5) / n
-    shape = np.where((u >= start) & (u <= end), np.sin(np.pi * np.clip((u - start) / (end - start), 0, 1)) ** 2, 0.0)
+    shape = np.where((u >= start) & (u <= end), np.sin(np.pi * np.clip((u - start) / (end - start), 0,
+                                                                       1)) ** 2, 0.0)
     return total * shape / max(shape.sum() * DT, 1e-9)
 
 
@@ -1043,19 +1051,22 @@ def _walk_gait(speed: float, style: Style) -> Gait:
 def _jog_gait(speed: float, style: Style) -> Gait:
     period = 0.37 * (2.5 / speed) ** 0.3 / style.cadence**0.5
     swing = 1.18 + 0.04 * (speed - 2.0)  # the stance shortens as the speed grows (about 0.27 s at 2.5 m/s)
-    return Gait("jog", period, swing, 0.20, 0.6, -0.12, 0.75 * style.stance_width, 0.5, 0.035, 0.39, 1.3, 0.5,
-                max_step=1.25)
+    return Gait("jog", period, swing, 0.20, 0.6, -0.12, 0.75 * style.stance_width, 0.42, 0.035, 0.39, 1.3,
+                0.5,
+                max_step=1.25, travel=(0.06, 0.93))
 
 
 def _run_gait(speed: float, style: Style) -> Gait:
     period = 0.33 * (4.0 / speed) ** 0.3 / style.cadence**0.5
     swing = 1.26 + 0.05 * (speed - 3.0)  # contact about 0.22 s at 3 m/s, 0.19 s at 5 m/s
-    return Gait("run", period, swing, 0.30, 0.7, -0.08, 0.6 * style.stance_width, 0.5, 0.045, 0.34, 1.5, 0.7,
-                max_step=1.75)
+    return Gait("run", period, swing, 0.30, 0.7, -0.08, 0.6 * style.stance_width, 0.4, 0.045, 0.34, 1.5, 0.7,
+                max_step=1.75, travel=(0.06, 0.93))
 
 
-def gen_locomotion(action: Action, n: int, style: Style, rng: np.random.Generator, ctx: SegmentContext) -> Track:
-    """walk / jog / run (straight, curve, circle, zigzag), walk_backward, sidestep, turn_in_place, walk_turn."""
+def gen_locomotion(action: Action, n: int, style: Style, rng: np.random.Generator,
+                   ctx: SegmentContext) -> Track:
+    """walk / jog / run (straight, curve, circle, zigzag), walk_backward, sidestep, turn_in_place,
+    walk_turn."""
     track = _base_track(n, style)
     kind = action.kind
     t = _times(n)
@@ -1159,162 +1170,6 @@ def gen_stand(action: Action, n: int, style: Style, rng: np.random.Generator, ct
     return track
 
 
-# --------------------------------------------------------------------------------------------------------------
-# Composition: segments -> timeline -> joints
-
-PRE_ROLL_MOVING = 40  # frames simulated before a clip that starts in motion (cropped): the gait is steady at frame 0
-PRE_ROLL_STILL = 10
-POST_ROLL = 20  # frames simulated after the clip (cropped), so the last steps are planned with a future
-FADE = 8  # half-width (frames) of the cross-fade between segments
-SPEED_SMOOTHING = 8.0  # sigma (frames) of the low-pass filter on the path speed (starts and stops take ~1 s)
-MAX_ACCELERATION = 3.0  # m/s^2: larger speed changes (run -> stop) take proportionally longer
-TURN_SMOOTHING = 4.0  # sigma (frames) of the low-pass filter on the turn rate
-
-_SWAY = {"walk": 0.025, "back": 0.02, "jog": 0.012, "run": 0.008, "side": 0.012, "turn": 0.012}
-
-Generator = Callable[[Action, int, Style, np.random.Generator, SegmentContext], Track]
-_CHANNELS = ("height", "offset", "tilt", "torso", "head", "natural", "hands", "poles", "follow")
-
-
-def _pad_track(track: Track, before: int, after: int) -> Track:
-    """Extend a track by holding its first / last frame (the pre- and post-roll)."""
-    if before == 0 and after == 0:
-        return track
-    padded = {}
-    for name in ("v_fwd", "v_lat", "turn", "extra_fwd", "extra_turn", *_CHANNELS):
-        value = getattr(track, name)
-        padded[name] = np.concatenate(
-            [np.repeat(value[:1], before, axis=0), value, np.repeat(value[-1:], after, axis=0)]
-        )
-    padded["extra_fwd"][:before] = 0.0
-    padded["extra_fwd"][before + track.n :] = 0.0
-    padded["extra_turn"][:before] = 0.0
-    padded["extra_turn"][before + track.n :] = 0.0
-    gait_frames = track.gait_frames
-    if gait_frames is not None:
-        start = 0 if gait_frames[0] == 0 else gait_frames[0] + before
-        end = track.n + before + after if gait_frames[1] == track.n else gait_frames[1] + before
-        gait_frames = (start, end)
-    return replace(track, n=track.n + before + after, gait_frames=gait_frames, **padded)
-
-
-def _integrate_path(v_fwd: np.ndarray, v_lat: np.ndarray, turn: np.ndarray) -> Path2D:
-    heading = np.concatenate([[0.0], np.cumsum(0.5 * (turn[1:] + turn[:-1]))]) * DT
-    velocity = _forward(heading) * v_fwd[:, None] + _leftward(heading) * v_lat[:, None]  # (N, 2)
-    xz = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (velocity[1:] + velocity[:-1]), 0)]) * DT
-    return Path2D(xz, heading)
-
-
-def _rate_limit(values: np.ndarray, max_rate: float) -> np.ndarray:
-    """Limit the rate of change of a signal (N,) to max_rate per second, centred on each change.
-
-    A forward pass (the change lags) and a backward pass (it leads) are averaged.
-    """
-    step = max_rate * DT
-    items = values.tolist()
-    forward, backward = items[:], items[:]
-    for i in range(1, len(items)):
-        forward[i] = min(max(items[i], forward[i - 1] - step), forward[i - 1] + step)
-    for i in range(len(items) - 2, -1, -1):
-        backward[i] = min(max(items[i], backward[i + 1] - step), backward[i + 1] + step)
-    return 0.5 * (np.asarray(forward) + np.asarray(backward))
-
-
-def _extend_gait(gait_ids: np.ndarray, moving: np.ndarray, reach: int) -> np.ndarray:
-    """Give moving frames without a gait the id of the nearest gait frame (within `reach` frames)."""
-    gait_frames = np.flatnonzero(gait_ids >= 0)
-    if len(gait_frames) == 0:
-        return gait_ids
-    out = gait_ids.copy()
-    for frame in np.flatnonzero(moving & (gait_ids < 0)):
-        nearest = gait_frames[np.argmin(np.abs(gait_frames - frame))]
-        if abs(nearest - frame) <= reach:
-            out[frame] = gait_ids[nearest]
-    return out
-
-
-def program_to_joints(program: Program, rng: np.random.Generator) -> np.ndarray:
-    """Synthesize the joints (T, 22, 3) of a program; T = program.frames."""
-    style = program.style
-    segments = program.segments
-    tracks: list[Track] = []
-    for index, segment in enumerate(segments):
-        previous = segments[index - 1].action.kind if index > 0 else None
-        ctx = SegmentContext(previous in LOCOMOTION_KINDS, index, len(segments))
-        track = GENERATORS[segment.action.kind](segment.action, segment.frames, style, rng, ctx)
-        if segment.arms is not None:
-            track = apply_arm_action(track, segment.arms, style, rng)
-        tracks.append(track)
-    pre = PRE_ROLL_MOVING if segments[0].action.kind in LOCOMOTION_KINDS else PRE_ROLL_STILL
-    tracks[0] = _pad_track(tracks[0], pre, 0)
-    tracks[-1] = _pad_track(tracks[-1], 0, POST_ROLL)
-    starts = np.cumsum([0] + [track.n for track in tracks[:-1]])
-    real_starts = starts.copy()
-    real_starts[0] = pre
-    total = int(sum(track.n for track in tracks))
-    times = _times(total)
-
-    def smooth(name: str, sigma: float) -> np.ndarray:
-        return gaussian_filter1d(np.concatenate([getattr(tr, name) for tr in tracks]), sigma, mode="nearest")
-
-    v_fwd = _rate_limit(smooth("v_fwd", SPEED_SMOOTHING), MAX_ACCELERATION)
-    v_lat = _rate_limit(smooth("v_lat", SPEED_SMOOTHING), MAX_ACCELERATION)
-    turn = smooth("turn", TURN_SMOOTHING)
-    extra_fwd = np.concatenate([tr.extra_fwd for tr in tracks])
-    extra_turn = np.concatenate([tr.extra_turn for tr in tracks])
-    path = _integrate_path(v_fwd + extra_fwd, v_lat, turn + extra_turn)
-
-    gaits: list[Gait] = []
-    gait_ids = np.full(total, -1)
-    arm_amp, arm_elbow, sway = [], [], []
-    scripts: list[ScriptSlot] = []
-    for track, start, real_start in zip(tracks, starts, real_starts, strict=True):
-        amp = np.full(track.n, 0.1)
-        elbow = np.full(track.n, style.elbow)
-        segment_sway = np.full(track.n, 0.02)
-        if track.gait is not None and track.gait_frames is not None:
-            g0, g1 = track.gait_frames
-            gait_ids[start + g0 : start + g1] = len(gaits)
-            gaits.append(track.gait)
-            amp[g0:g1] = track.gait.arm_amp
-            elbow[g0:g1] = track.gait.arm_elbow
-            segment_sway[g0:g1] = _SWAY.get(track.gait.name, 0.02)
-        arm_amp.append(amp)
-        arm_elbow.append(elbow)
-        sway.append(segment_sway)
-        if track.script is not None:
-            begin = real_start * DT + track.script_start
-            scripts.append(ScriptSlot(begin, real_start * DT + track.script_end, real_start * DT, track.script))
-
-    # The filtered path starts moving a little before a gait segment and stops a little after it: keep stepping
-    # wherever the path moves, with the parameters of the nearest gait.
-    moving = (np.hypot(v_fwd, v_lat) > 0.08) | (np.abs(turn) > 0.2)
-    gait_ids = _extend_gait(gait_ids, moving, reach=30)
-    swings, initial = plan_feet(total, gait_ids, gaits, scripts, path, style, rng)
-    feet = tuple(_fill_foot(foot, swings[foot], initial[foot], times) for foot in (LEFT, RIGHT))
-    strikes = []
-    for foot in (LEFT, RIGHT):
-        for swing in swings[foot]:
-            gait_id = gait_ids[min(int(swing.t0 * FPS), total - 1)]
-            if swing.gait is not None and gait_id >= 0:
-                strikes.append((swing.t1, gaits[gait_id]))
-    strikes.sort(key=lambda item: item[0])
-
-    blended = {name: _blend_parts([getattr(tr, name) for tr in tracks], FADE) for name in _CHANNELS}
-    timeline = Timeline(
-        path=path,
-        bob=_gait_bob(times, strikes, style),
-        arm_amp=_blend_parts(arm_amp, FADE),
-        arm_elbow=_blend_parts(arm_elbow, FADE),
-        sway=_blend_parts(sway, FADE),
-        feet=feet,  # type: ignore[arg-type]
-        **blended,
-    )
-    joints = assemble_body(timeline, style)
-    return joints[pre : pre + program.frames]
-
-
-
 def _ease_keys(times: np.ndarray, key_times: Sequence[float], key_values: Sequence[float]) -> np.ndarray:
     """Smoothstep between successive keys (zero velocity at every key), held outside; (n,)."""
     key_t = np.asarray(key_times, dtype=np.float64)
@@ -1330,7 +1185,8 @@ def _hermite(t: np.ndarray, t0: float, t1: float, y0: float, y1: float, v0: floa
     h = max(t1 - t0, 1e-9)
     u = (t - t0) / h
     u2, u3 = u * u, u * u * u
-    return (2 * u3 - 3 * u2 + 1) * y0 + (u3 - 2 * u2 + u) * h * v0 + (-2 * u3 + 3 * u2) * y1 + (u3 - u2) * h * v1
+    return (2 * u3 - 3 * u2 + 1) * y0 + (u3 - 2 * u2 + u) * h * v0 + (-2 * u3 + 3 * u2) * y1 \
+        + (u3 - u2) * h * v1
 
 
 def _settle(ctx: SegmentContext) -> float:
@@ -1353,14 +1209,16 @@ def _set_arm(track: Track, arm: int, envelope: np.ndarray, hand: np.ndarray, pol
 
 def _set_arms(track: Track, envelope: np.ndarray, hands: np.ndarray, poles: np.ndarray,
               follow: float | None = None) -> None:
-    """Both arms: hands and poles (2, 3) or (n, 2, 3); `follow` sets how much the arm frame bends with the chest."""
+    """Both arms: hands and poles (2, 3) or (n, 2, 3); `follow` sets how much the arm frame bends with the
+    chest."""
     for arm in (LEFT, RIGHT):
         _set_arm(track, arm, envelope, hands[..., arm, :], poles[..., arm, :])
     if follow is not None:
         track.follow[:] = envelope * follow + (1 - envelope) * track.follow
 
 
-def _squat_like(track: Track, amount: np.ndarray, drop: float, back: float, lean: float, style: Style) -> None:
+def _squat_like(track: Track, amount: np.ndarray, drop: float, back: float, lean: float,
+                style: Style) -> None:
     """Lower the body by amount (n,) in [0, 1]: pelvis down and back, torso leaning forward, head up."""
     track.height[:] = style.stand_height - drop * amount
     track.offset[:, 1] -= back * amount
@@ -1473,7 +1331,8 @@ def gen_kick(action: Action, n: int, style: Style, rng: np.random.Generator, ctx
     height = float(action.get("height", 0.6)) * min(style.energy, 1.1)
     tempo = style.tempo
     start = _settle(ctx) + 0.2
-    phases = np.array([0.0, 0.3, 0.48, 0.58, 0.76, 1.06]) / tempo  # lift, chamber, extend, hold, retract, down
+    phases = np.array([0.0, 0.3, 0.48, 0.58, 0.76,
+                       1.06]) / tempo  # lift, chamber, extend, hold, retract, down
     kick_starts = [start + k * (phases[-1] + 0.2) for k in range(count)]
     end = kick_starts[-1] + phases[-1]
     shift = _window(t, start - 0.3, end + 0.3, 0.3)
@@ -1525,7 +1384,8 @@ def _ballistic_profile(
     jumps: Sequence[tuple[float, float, float, float, float]], rise_speed: float, h0: float, bottom: float,
     takeoff: float, times: np.ndarray,
 ) -> np.ndarray:
-    """Pelvis height (n,) through a series of jumps (start, crouched, takeoff, landing, absorbed) with rebounds."""
+    """Pelvis height (n,) through a series of jumps (start, crouched, takeoff, landing, absorbed) with
+    rebounds."""
     height = np.full(len(times), h0)
     for k, (t_s, t_c, t_to, t_land, t_ab) in enumerate(jumps):
         rebound_from = k > 0 and abs(jumps[k - 1][4] - t_s) < 1e-9
@@ -1575,7 +1435,8 @@ def gen_jump(action: Action, n: int, style: Style, rng: np.random.Generator, ctx
     rise_speed = math.sqrt(2.0 * GRAVITY * rise)
     flight = 2.0 * rise_speed / GRAVITY
     crouch, push, absorb = 0.4 / style.tempo, 0.2, 0.24
-    jumps = _jump_times(_settle(ctx), count, crouch, push, flight, absorb, bool(action.get("rebound", count > 1)))
+    jumps = _jump_times(_settle(ctx), count, crouch, push, flight, absorb, bool(action.get("rebound",
+                                                                                           count > 1)))
     h0 = style.stand_height
     dip = 0.12 + 0.12 * min(rise / 0.4, 1.0) * style.energy
     takeoff = min(h0 + 0.06, 1.02)
@@ -1708,7 +1569,7 @@ def gen_hop(action: Action, n: int, style: Style, rng: np.random.Generator, ctx:
     return track
 
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Arm actions: laid over any segment's track (standing, walking, ...) between `start` and `end` seconds
 
 ARM_KINDS = ("wave", "raise", "clap", "punch", "reach", "stretch", "drink", "throw")
@@ -1873,8 +1734,10 @@ def arm_throw(track: Track, action: Action, t: np.ndarray, start: float, end: fl
     rest = _rest_hands(style)[arm]
     tempo = style.tempo
     key_t = start + np.array([0.0, 0.5, 0.72, 0.95, 1.5]) / tempo
-    hands = np.stack([rest, [side * 0.15, 0.22, -0.3], [side * 0.05, 0.22, 0.45], [-side * 0.08, -0.3, 0.35], rest])
-    poles = np.stack([[side, -0.2, -1.0], [side, 0.2, -0.6], [side * 0.5, -0.5, -0.5], [side * 0.3, -1.0, 0.3],
+    hands = np.stack([rest, [side * 0.15, 0.22, -0.3], [side * 0.05, 0.22, 0.45], [-side * 0.08, -0.3, 0.35],
+                      rest])
+    poles = np.stack([[side, -0.2, -1.0], [side, 0.2, -0.6], [side * 0.5, -0.5, -0.5], [side * 0.3, -1.0,
+                                                                                        0.3],
                       [side, -0.2, -1.0]])
     envelope = _window(t, key_t[0], key_t[-1], 0.2)
     _set_arm(track, arm, envelope, _keyframes(t, key_t, hands), _keyframes(t, key_t, poles))
@@ -1898,12 +1761,13 @@ def apply_arm_action(track: Track, arms: Action, style: Style, rng: np.random.Ge
     return track
 
 
-def gen_arm_only(action: Action, n: int, style: Style, rng: np.random.Generator, ctx: SegmentContext) -> Track:
+def gen_arm_only(action: Action, n: int, style: Style, rng: np.random.Generator,
+                 ctx: SegmentContext) -> Track:
     """An arm action done standing."""
     return apply_arm_action(gen_stand(Action("stand"), n, style, rng, ctx), action, style, rng)
 
 
-GENERATORS: dict[str, Generator] = {
+GENERATORS: dict[str, Generator] = {  # body action kind -> its primitive
     **{kind: gen_locomotion for kind in LOCOMOTION_KINDS},
     "stand": gen_stand,
     "squat": gen_squat,
@@ -1915,9 +1779,166 @@ GENERATORS: dict[str, Generator] = {
     "hop": gen_hop,
     **{kind: gen_arm_only for kind in ARM_KINDS},
 }
+MOTION_KINDS = tuple(GENERATORS)
 
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
+# Composition: segments -> timeline -> joints
+
+PRE_ROLL_MOVING = 40  # frames simulated (and cropped) before a clip that starts moving: frame 0 is mid-gait
+PRE_ROLL_STILL = 10
+POST_ROLL = 20  # frames simulated after the clip (cropped), so the last steps are planned with a future
+FADE = 8  # half-width (frames) of the cross-fade between segments
+SPEED_SMOOTHING = 8.0  # sigma (frames) of the low-pass filter on the path speed (starts and stops take ~1 s)
+MAX_ACCELERATION = 3.0  # m/s^2: larger speed changes (run -> stop) take proportionally longer
+TURN_SMOOTHING = 4.0  # sigma (frames) of the low-pass filter on the turn rate
+
+_SWAY = {"walk": 0.025, "back": 0.02, "jog": 0.012, "run": 0.008, "side": 0.012, "turn": 0.012}
+
+Generator = Callable[[Action, int, Style, np.random.Generator, SegmentContext], Track]
+_CHANNELS = ("height", "offset", "tilt", "torso", "head", "natural", "hands", "poles", "follow")
+
+
+def _pad_track(track: Track, before: int, after: int) -> Track:
+    """Extend a track by holding its first / last frame (the pre- and post-roll)."""
+    if before == 0 and after == 0:
+        return track
+    padded = {}
+    for name in ("v_fwd", "v_lat", "turn", "extra_fwd", "extra_turn", *_CHANNELS):
+        value = getattr(track, name)
+        padded[name] = np.concatenate(
+            [np.repeat(value[:1], before, axis=0), value, np.repeat(value[-1:], after, axis=0)]
+        )
+    padded["extra_fwd"][:before] = 0.0
+    padded["extra_fwd"][before + track.n :] = 0.0
+    padded["extra_turn"][:before] = 0.0
+    padded["extra_turn"][before + track.n :] = 0.0
+    gait_frames = track.gait_frames
+    if gait_frames is not None:
+        start = 0 if gait_frames[0] == 0 else gait_frames[0] + before
+        end = track.n + before + after if gait_frames[1] == track.n else gait_frames[1] + before
+        gait_frames = (start, end)
+    return replace(track, n=track.n + before + after, gait_frames=gait_frames, **padded)
+
+
+def _integrate_path(v_fwd: np.ndarray, v_lat: np.ndarray, turn: np.ndarray) -> Path2D:
+    heading = np.concatenate([[0.0], np.cumsum(0.5 * (turn[1:] + turn[:-1]))]) * DT
+    velocity = _forward(heading) * v_fwd[:, None] + _leftward(heading) * v_lat[:, None]  # (N, 2)
+    xz = np.concatenate([np.zeros((1, 2)), np.cumsum(0.5 * (velocity[1:] + velocity[:-1]), 0)]) * DT
+    return Path2D(xz, heading)
+
+
+def _rate_limit(values: np.ndarray, max_rate: float) -> np.ndarray:
+    """Limit the rate of change of a signal (N,) to max_rate per second, centred on each change.
+
+    A forward pass (the change lags) and a backward pass (it leads) are averaged.
+    """
+    step = max_rate * DT
+    items = values.tolist()
+    forward, backward = items[:], items[:]
+    for i in range(1, len(items)):
+        forward[i] = min(max(items[i], forward[i - 1] - step), forward[i - 1] + step)
+    for i in range(len(items) - 2, -1, -1):
+        backward[i] = min(max(items[i], backward[i + 1] - step), backward[i + 1] + step)
+    return 0.5 * (np.asarray(forward) + np.asarray(backward))
+
+
+def _extend_gait(gait_ids: np.ndarray, moving: np.ndarray, reach: int) -> np.ndarray:
+    """Give moving frames without a gait the id of the nearest gait frame (within `reach` frames)."""
+    gait_frames = np.flatnonzero(gait_ids >= 0)
+    if len(gait_frames) == 0:
+        return gait_ids
+    out = gait_ids.copy()
+    for frame in np.flatnonzero(moving & (gait_ids < 0)):
+        nearest = gait_frames[np.argmin(np.abs(gait_frames - frame))]
+        if abs(nearest - frame) <= reach:
+            out[frame] = gait_ids[nearest]
+    return out
+
+
+def program_to_joints(program: Program, rng: np.random.Generator) -> np.ndarray:
+    """Synthesize the joints (T, 22, 3) of a program; T = program.frames."""
+    style = program.style
+    segments = program.segments
+    tracks: list[Track] = []
+    for index, segment in enumerate(segments):
+        previous = segments[index - 1].action.kind if index > 0 else None
+        ctx = SegmentContext(previous in LOCOMOTION_KINDS, index, len(segments))
+        track = GENERATORS[segment.action.kind](segment.action, segment.frames, style, rng, ctx)
+        if segment.arms is not None:
+            track = apply_arm_action(track, segment.arms, style, rng)
+        tracks.append(track)
+    pre = PRE_ROLL_MOVING if segments[0].action.kind in LOCOMOTION_KINDS else PRE_ROLL_STILL
+    tracks[0] = _pad_track(tracks[0], pre, 0)
+    tracks[-1] = _pad_track(tracks[-1], 0, POST_ROLL)
+    starts = np.cumsum([0] + [track.n for track in tracks[:-1]])
+    real_starts = starts.copy()
+    real_starts[0] = pre
+    total = int(sum(track.n for track in tracks))
+    times = _times(total)
+
+    def smooth(name: str, sigma: float) -> np.ndarray:
+        return gaussian_filter1d(np.concatenate([getattr(tr, name) for tr in tracks]), sigma, mode="nearest")
+
+    v_fwd = _rate_limit(smooth("v_fwd", SPEED_SMOOTHING), MAX_ACCELERATION)
+    v_lat = _rate_limit(smooth("v_lat", SPEED_SMOOTHING), MAX_ACCELERATION)
+    turn = smooth("turn", TURN_SMOOTHING)
+    extra_fwd = np.concatenate([tr.extra_fwd for tr in tracks])
+    extra_turn = np.concatenate([tr.extra_turn for tr in tracks])
+    path = _integrate_path(v_fwd + extra_fwd, v_lat, turn + extra_turn)
+
+    gaits: list[Gait] = []
+    gait_ids = np.full(total, -1)
+    arm_amp, arm_elbow, sway = [], [], []
+    scripts: list[ScriptSlot] = []
+    for track, start, real_start in zip(tracks, starts, real_starts, strict=True):
+        amp = np.full(track.n, 0.1)
+        elbow = np.full(track.n, style.elbow)
+        segment_sway = np.full(track.n, 0.02)
+        if track.gait is not None and track.gait_frames is not None:
+            g0, g1 = track.gait_frames
+            gait_ids[start + g0 : start + g1] = len(gaits)
+            gaits.append(track.gait)
+            amp[g0:g1] = track.gait.arm_amp
+            elbow[g0:g1] = track.gait.arm_elbow
+            segment_sway[g0:g1] = _SWAY.get(track.gait.name, 0.02)
+        arm_amp.append(amp)
+        arm_elbow.append(elbow)
+        sway.append(segment_sway)
+        if track.script is not None:
+            begin = real_start * DT + track.script_start
+            scripts.append(ScriptSlot(begin, real_start * DT + track.script_end, real_start * DT,
+                                      track.script))
+
+    # The filtered path starts moving a little before a gait segment and stops a little after it: keep
+    # stepping wherever the path moves, with the parameters of the nearest gait.
+    moving = (np.hypot(v_fwd, v_lat) > 0.08) | (np.abs(turn) > 0.2)
+    gait_ids = _extend_gait(gait_ids, moving, reach=30)
+    swings, initial = plan_feet(total, gait_ids, gaits, scripts, path, style, rng)
+    feet = tuple(_fill_foot(foot, swings[foot], initial[foot], times) for foot in (LEFT, RIGHT))
+    strikes = []
+    for foot in (LEFT, RIGHT):
+        for swing in swings[foot]:
+            gait_id = gait_ids[min(int(swing.t0 * FPS), total - 1)]
+            if swing.gait is not None and gait_id >= 0:
+                strikes.append((swing.t1, gaits[gait_id]))
+    strikes.sort(key=lambda item: item[0])
+
+    blended = {name: _blend_parts([getattr(tr, name) for tr in tracks], FADE) for name in _CHANNELS}
+    timeline = Timeline(
+        path=path,
+        bob=_gait_bob(times, strikes, style),
+        arm_amp=_blend_parts(arm_amp, FADE),
+        arm_elbow=_blend_parts(arm_elbow, FADE),
+        sway=_blend_parts(sway, FADE),
+        feet=feet,  # type: ignore[arg-type]
+        **blended,
+    )
+    joints = assemble_body(timeline, style)
+    return joints[pre : pre + program.frames]
+
+
+# ------------------------------------------------------------------------------------------------------------
 # Random programs
 
 MAX_CLIP_FRAMES = sk.MAX_FRAMES + 1  # joint frames; the features have one frame less
@@ -1926,14 +1947,15 @@ MIN_CLIP_FRAMES = sk.MIN_FRAMES + 1
 _BODY_WEIGHTS: dict[str, float] = {
     "walk": 14.0, "jog": 4.0, "run": 4.0, "walk_backward": 3.0, "sidestep": 3.0, "turn_in_place": 3.0,
     "stand": 2.0, "squat": 2.5, "crouch": 1.5, "sit": 2.5, "bend": 2.5, "kick": 3.0, "jump": 4.0, "hop": 2.0,
-    "wave": 3.0, "raise": 3.0, "clap": 2.0, "punch": 3.0, "reach": 2.0, "stretch": 1.5, "drink": 1.2, "throw": 1.3,
+    "wave": 3.0, "raise": 3.0, "clap": 2.0, "punch": 3.0, "reach": 2.0, "stretch": 1.5, "drink": 1.2,
+    "throw": 1.3,
 }
 _OVERLAY_WEIGHTS = {
-    "walk": (0.22, {"wave": 3.0, "raise": 2.0, "clap": 1.5, "drink": 1.0, "reach": 0.5, "punch": 0.5}),
-    "jog": (0.08, {"wave": 1.0, "raise": 1.0}),
-    "walk_backward": (0.08, {"wave": 1.0, "clap": 1.0, "raise": 1.0}),
-    "sidestep": (0.08, {"wave": 1.0, "clap": 1.0, "raise": 1.0}),
-    "turn_in_place": (0.06, {"wave": 1.0, "raise": 1.0}),
+    "walk": (0.35, {"wave": 3.0, "raise": 2.0, "clap": 1.5, "drink": 1.0, "reach": 0.5, "punch": 0.5}),
+    "jog": (0.12, {"wave": 1.0, "raise": 1.0}),
+    "walk_backward": (0.15, {"wave": 1.0, "clap": 1.0, "raise": 1.0}),
+    "sidestep": (0.15, {"wave": 1.0, "clap": 1.0, "raise": 1.0}),
+    "turn_in_place": (0.1, {"wave": 1.0, "raise": 1.0}),
 }
 
 
@@ -1957,7 +1979,8 @@ def _jump_seconds(action: Action, style: Style, settle: float) -> float:
     flight = 2.0 * math.sqrt(2.0 * GRAVITY * float(action.get("height", 0.25))) / GRAVITY
     rebound = bool(action.get("rebound", count > 1))
     per_jump = 0.2 + flight + 0.24
-    total = 0.4 / style.tempo + count * per_jump + (0.0 if rebound else (count - 1) * (0.55 + 0.4 / style.tempo))
+    pauses = 0.0 if rebound else (count - 1) * (0.55 + 0.4 / style.tempo)
+    total = 0.4 / style.tempo + count * per_jump + pauses
     return settle + total + 0.6
 
 
@@ -1986,7 +2009,8 @@ def sample_action(
                                  "angle": _sign(rng) * math.radians(rng.uniform(45, 160))}), 2.5, 7.5
         if path == "zigzag":
             return Action(kind, {"speed": speed, "path": path, "legs": int(rng.integers(3, 6)),
-                                 "amplitude": float(rng.uniform(0.45, 0.8)), "first_side": _sign(rng)}), 4.5, 9.6
+                                 "amplitude": float(rng.uniform(0.45,
+                                                                0.8)), "first_side": _sign(rng)}), 4.5, 9.6
         return Action(kind, {"speed": speed, "path": path, "drift": float(rng.normal(0, 0.03))}), 2.0, 8.0
     if kind in ("jog", "run"):
         speed = float(rng.uniform(1.9, 3.0) if kind == "jog" else rng.uniform(3.0, 5.0))
@@ -2020,7 +2044,8 @@ def sample_action(
         hold = float(rng.uniform(0.0, 0.5))
         arms = _pick(rng, {"forward": 4.5, "hips": 1.5, "natural": 4.0})
         need = 0.2 + count * (1.45 / tempo + hold) + (count - 1) * 0.15 + 0.4
-        return Action(kind, {"count": count, "depth": float(rng.uniform(0.5, 1.0)), "hold": hold, "arms": arms}), \
+        return Action(kind, {"count": count, "depth": float(rng.uniform(0.5, 1.0)), "hold": hold,
+                             "arms": arms}), \
             need, need + 1.0
     if kind == "crouch":
         hold = float(rng.uniform(0.5, 2.0))
@@ -2061,7 +2086,8 @@ def sample_action(
         need = _jump_seconds(action, style, settle)
         return action, need, need + 1.0
     if kind == "hop":
-        params = {"side": _hand(rng), "count": int(rng.integers(2, 7)), "height": float(rng.uniform(0.06, 0.14)),
+        params = {"side": _hand(rng), "count": int(rng.integers(2, 7)), "height": float(rng.uniform(0.06,
+                                                                                                    0.14)),
                   "distance": 0.0 if rng.random() < 0.5 else float(rng.uniform(0.12, 0.3))}
         action = Action(kind, params)
         need = _hop_seconds(action, style, settle)
@@ -2071,7 +2097,8 @@ def sample_action(
 
 def sample_arm_action(kind: str, rng: np.random.Generator, style: Style,
                       seconds: float | None = None) -> tuple[Action, float, float]:
-    """Random parameters of an arm action and its (min, max) duration; `seconds` fits it to a given segment."""
+    """Random parameters of an arm action and its (min, max) duration; `seconds` fits it to a given
+    segment."""
     tempo = style.tempo
     margin = 0.5
     if kind == "wave":
@@ -2099,7 +2126,8 @@ def sample_arm_action(kind: str, rng: np.random.Generator, style: Style,
         if seconds is not None:
             count = max(1, min(count, int((seconds - margin - 1.0 / tempo) * tempo / period)))
         need = margin + 0.5 / tempo + count * period / tempo + 0.5 / tempo
-        return Action(kind, {"hand": hand, "count": count, "period": period, "first": int(rng.integers(2))}), \
+        return Action(kind, {"hand": hand, "count": count, "period": period,
+                             "first": int(rng.integers(2))}), \
             need, need + 0.6
     if kind == "reach":
         variant = _pick(rng, {"forward": 4.0, "up": 3.0, "side": 2.0, "down": 1.0})
@@ -2113,7 +2141,8 @@ def sample_arm_action(kind: str, rng: np.random.Generator, style: Style,
         return Action(kind, {"variant": variant, "count": count, "first_side": _sign(rng)}), need, need + 1.5
     if kind == "drink":
         hold = float(rng.uniform(0.8, 1.8))
-        return Action(kind, {"hand": _hand(rng)}), margin + 1.2 / tempo + hold, margin + 1.2 / tempo + hold + 0.8
+        return Action(kind,
+                      {"hand": _hand(rng)}), margin + 1.2 / tempo + hold, margin + 1.2 / tempo + hold + 0.8
     if kind == "throw":
         need = margin + 1.5 / tempo + 0.2
         return Action(kind, {"hand": _hand(rng)}), need, need + 0.6
@@ -2129,7 +2158,7 @@ def sample_program(rng: np.random.Generator) -> Program:
     for index in range(count):
         weights = dict(_BODY_WEIGHTS)
         if previous in ("walk", "jog"):
-            weights["walk_turn"] = 6.0
+            weights["walk_turn"] = 12.0
             weights["stand"] = 4.0
         if previous == "walk_turn":
             weights = {"walk": 10.0, "jog": 1.0, "stand": 2.0, "wave": 1.0, "raise": 1.0}
@@ -2142,7 +2171,7 @@ def sample_program(rng: np.random.Generator) -> Program:
     # Fit 41..197 frames: drop segments from the end, then shorten the flexible part of each.
     while len(planned) > 1 and sum(low for _, low, _ in planned) * FPS > MAX_CLIP_FRAMES:
         planned.pop()
-    durations = np.array([rng.uniform(low, high) for _, low, high in planned])
+    durations = np.array([low + (high - low) * rng.beta(1.3, 2.0) for _, low, high in planned])
     lows = np.array([low for _, low, _ in planned])
     limit = MAX_CLIP_FRAMES / FPS
     if durations.sum() > limit:
@@ -2168,7 +2197,7 @@ def sample_program(rng: np.random.Generator) -> Program:
     return Program(tuple(segments), style)
 
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Clips and the dataset writer
 
 
@@ -2192,7 +2221,8 @@ def clip_rng(seed: int, index: int) -> np.random.Generator:
 
 
 def synthesize_clip(seed: int, index: int, program: Program | None = None) -> SynthClip:
-    """Clip `index` of the dataset with this seed: a random program (or the one given), its motion and captions."""
+    """Clip `index` of the dataset with this seed: a random program (or the one given), its motion and
+    captions."""
     import torch
 
     from .features import features_to_joints, joints_to_features
@@ -2244,10 +2274,12 @@ def _worker_init() -> None:
 
 def split_names(names: Sequence[str], seed: int) -> dict[str, list[str]]:
     """Deterministic 80/10/10 train/val/test split (each list sorted)."""
-    order = np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), 0x5EED]))).permutation(len(names))
+    order = np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed),
+                                                                        0x5EED]))).permutation(len(names))
     n_val = n_test = len(names) // 10
     n_train = len(names) - n_val - n_test
-    parts = {"train": order[:n_train], "val": order[n_train : n_train + n_val], "test": order[n_train + n_val :]}
+    parts = {"train": order[:n_train], "val": order[n_train : n_train + n_val],
+             "test": order[n_train + n_val :]}
     return {split: sorted(names[i] for i in index) for split, index in parts.items()}
 
 
@@ -2263,14 +2295,20 @@ def _merge_moments(summaries: Sequence[_ClipSummary]) -> tuple[np.ndarray, np.nd
     return mean, np.sqrt(m2 / max(count, 1))
 
 
-def synthesize_dataset(out_dir: str | os.PathLike[str], n: int, seed: int = 0, workers: int | None = None) -> dict:
+def synthesize_dataset(out_dir: str | os.PathLike[str], n: int, seed: int = 0,
+                       workers: int | None = None) -> dict:
     """Write n synthetic clips in the HumanML3D layout and return the contents of synth_info.json.
 
-    Layout: new_joint_vecs/<id>.npy (T-1, 263) float32; new_joints/<id>.npy (T-1, 22, 3) float32 (the joints the
-    features decode to); texts/<id>.txt (`caption#tokens#from#to` lines); train.txt / val.txt / test.txt
-    (80/10/10); Mean.npy / Std.npy (263,) from the train split with HumanML3D's per-group std; synth_info.json.
-    Ids are 000000, 000001, ... Clip i depends only on (seed, i): the same seed writes byte-identical files with
-    any number of workers. workers: processes (default: 2, at most the CPU count); 1 runs in this process.
+    Layout of out_dir:
+      new_joint_vecs/<id>.npy   features (T-1, 263) float32
+      new_joints/<id>.npy       joints (T-1, 22, 3) float32: features_to_joints of the features
+      texts/<id>.txt            `caption#word/POS ...#from#to` lines (3 whole-clip lines, plus one timed line per
+                                segment of at least 40 frames in composed clips)
+      train.txt val.txt test.txt   80/10/10 split, one id per line
+      Mean.npy Std.npy          (263,) from the train split, HumanML3D's per-group std (`Normalizer.fit`)
+      synth_info.json           generator version, seed, n, split sizes, counts per motion type
+    Ids are 000000, 000001, ... Clip i depends only on (seed, i), so the same seed writes byte-identical files
+    with any number of workers. workers: processes (default 2, at most the CPU count); 1 runs in this process.
     """
     from .features import Normalizer
 
@@ -2288,8 +2326,10 @@ def synthesize_dataset(out_dir: str | os.PathLike[str], n: int, seed: int = 0, w
     else:
         import multiprocessing
 
-        context = multiprocessing.get_context("spawn")
-        with context.Pool(workers, initializer=_worker_init) as pool:
+        # fork where there is one (fast start, as torch's DataLoader does; the workers run torch on one
+        # thread, so no OpenMP pool is entered after the fork); spawn elsewhere.
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        with multiprocessing.get_context(method).Pool(workers, initializer=_worker_init) as pool:
             summaries = list(pool.imap(_write_clip, tasks, chunksize=max(1, min(16, n // (4 * workers)))))
     names = [f"{index:06d}" for index in range(n)]
     splits = split_names(names, seed)
@@ -2297,7 +2337,8 @@ def synthesize_dataset(out_dir: str | os.PathLike[str], n: int, seed: int = 0, w
         (root / f"{split}.txt").write_text("".join(name + "\n" for name in members), encoding="utf-8")
     train = set(splits["train"])
     mean, std = _merge_moments([s for s in summaries if f"{s.index:06d}" in train])
-    # Normalizer.fit averages the std within each feature group; two rows mean -+ std have exactly this mean/std.
+    # Normalizer.fit averages the std within each feature group; two rows mean -+ std have exactly this
+    # mean/std.
     normalizer = Normalizer.fit(np.stack([mean - std, mean + std]))
     np.save(root / "Mean.npy", normalizer.mean)
     np.save(root / "Std.npy", normalizer.std)
@@ -2317,7 +2358,7 @@ def synthesize_dataset(out_dir: str | os.PathLike[str], n: int, seed: int = 0, w
     return info
 
 
-# --------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Dataset statistics
 
 SKATE_HEIGHT = 0.05  # m: a foot below this height is on the ground
@@ -2330,9 +2371,9 @@ _SPEED_BINS = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 100.0)
 def foot_skating_ratio(joints: np.ndarray, fps: float = FPS) -> float:
     """Fraction of frame transitions in which a foot skates (the OmniControl / MaskControl definition).
 
-    joints (T, 22, 3), Y up, floor at 0. A transition t -> t+1 skates for a foot (left_foot / right_foot) when the
-    foot is below 5 cm at both frames, its horizontal speed exceeds 0.5 m/s, and so does its speed averaged over
-    a 5-frame window; the ratio counts transitions where either foot skates.
+    joints (T, 22, 3), Y up, floor at 0. A transition t -> t+1 skates for a foot (left_foot / right_foot) when
+    the foot is below 5 cm at both frames, its horizontal speed exceeds 0.5 m/s, and so does its speed
+    averaged over a 5-frame window; the ratio counts transitions where either foot skates.
     """
     feet = np.asarray(joints, dtype=np.float64)[:, list(sk.FEET)]  # (T, 2, 3)
     if len(feet) < 2:
@@ -2353,9 +2394,9 @@ def _histogram(values: Sequence[float], edges: Sequence[float]) -> dict[str, int
 def dataset_stats(directory: str | os.PathLike[str]) -> dict:
     """Statistics of a HumanML3D-layout folder (synthetic or real).
 
-    Returns counts (clips, frames, splits, captions), histograms of clip length (frames) and mean root speed (m/s),
-    the caption vocabulary, the motion types recorded in synth_info.json (if any), and the foot-skating ratio of
-    the locomotion clips (mean root speed >= 0.5 m/s) and of all clips.
+    Returns counts (clips, frames, splits, captions), histograms of clip length (frames) and of mean root speed
+    (m/s), the caption vocabulary, the motion types recorded in synth_info.json (if any), and the foot-skating
+    ratio of the locomotion clips (mean root speed >= 0.5 m/s) and of all clips.
     """
     import torch
 
@@ -2426,7 +2467,8 @@ def dataset_stats(directory: str | os.PathLike[str]) -> dict:
                      "vocabulary_words": len(words), "vocabulary_tokens": len(tokens),
                      "top_words": dict(words.most_common(15))},
         "motion_types": info.get("motion_types", {}),
-        "generator": {key: info[key] for key in ("generator", "generator_version", "seed", "n") if key in info},
+        "generator": {key: info[key] for key in ("generator", "generator_version", "seed",
+                                                 "n") if key in info},
         "skating_ratio": {"locomotion": summary(skating_locomotion), "all": summary(skating_all)},
     }
 
@@ -2438,7 +2480,8 @@ def format_stats(stats: dict) -> str:
     if generator:
         lines.append("  generator: " + ", ".join(f"{k}={v}" for k, v in generator.items()))
     splits = stats["splits"]
-    lines.append(f"  clips {stats['clips']}  (train {splits['train']}, val {splits['val']}, test {splits['test']})"
+    lines.append(f"  clips {stats['clips']}  (train {splits['train']}, val {splits['val']}, "
+                 f"test {splits['test']})"
                  f"  frames {stats['frames']}  ({stats['hours']:.2f} h at {FPS} fps)")
 
     def bars(histogram: dict[str, int], unit: str) -> list[str]:
@@ -2453,7 +2496,8 @@ def format_stats(stats: dict) -> str:
     lines.append(f"  mean root speed per clip: {speed['mean']:.2f} m/s")
     lines += bars(speed["histogram"], "m/s")
     cap = stats["captions"]
-    lines.append(f"  captions: {cap['lines']} lines ({cap['distinct']} distinct, {cap['timed_lines']} timed), "
+    lines.append(f"  captions: {cap['lines']} lines ({cap['distinct']} distinct, "
+                 f"{cap['timed_lines']} timed), "
                  f"vocabulary {cap['vocabulary_words']} words / {cap['vocabulary_tokens']} word/POS tokens")
     lines.append("    most frequent: " + ", ".join(f"{w} {c}" for w, c in cap["top_words"].items()))
     if stats["motion_types"]:

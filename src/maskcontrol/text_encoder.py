@@ -478,6 +478,26 @@ class CachedTextEncoder:
             vectors = self.encoder.encode(chunk)  # (b, dim)
             self._cache.update(zip(chunk, vectors.unbind(0), strict=True))
 
+    def save(self, path: str | Path) -> None:
+        """Write the cache (captions + vectors) to one file, atomically; `load` reads it back."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        captions = list(self._cache)
+        vectors = torch.stack([self._cache[c] for c in captions]) if captions else torch.zeros(0, self.dim)
+        tmp = path.with_name(f".{path.name}.tmp")
+        torch.save({"dim": self.dim, "captions": captions, "vectors": vectors}, tmp)
+        tmp.replace(path)
+
+    def load(self, path: str | Path) -> None:
+        """Add the entries of a `save` file (weights-only loading; a file of another size is ignored)."""
+        try:
+            payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+        except Exception as error:  # truncated or foreign file
+            raise InputError(f"cannot read text-embedding cache {path}: {type(error).__name__}") from None
+        if payload.get("dim") != self.dim:
+            return
+        self._cache.update(zip(payload["captions"], payload["vectors"].unbind(0), strict=True))
+
     def encode(self, texts: Sequence[str]) -> Tensor:
         """Captions → (B, dim) vectors from the cache, encoding the new ones first."""
         texts = _check_texts(texts)

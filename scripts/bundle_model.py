@@ -1,0 +1,38 @@
+"""Copies a trained model folder into the package as the bundled default model, in float16 storage.
+
+usage: python scripts/bundle_model.py runs/small [src/maskcontrol/pretrained/default]
+Prints the folder size and the largest joint difference between fp32 and fp16 weights on a few generations.
+"""
+
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from maskcontrol.checkpoint import load_component, save_component
+from maskcontrol.control import load_control
+from maskcontrol.evaluator import Evaluator
+from maskcontrol.pipeline import MaskControlPipeline
+
+source = Path(sys.argv[1])
+target = Path(sys.argv[2]) if len(sys.argv) > 2 else Path("src/maskcontrol/pretrained/default")
+pipe = MaskControlPipeline.from_pretrained(source)
+if target.exists():
+    shutil.rmtree(target)
+pipe.save_pretrained(target, dtype=torch.float16)
+if (source / "evaluator").is_dir():
+    evaluator = load_component(Evaluator, source / "evaluator")
+    save_component(evaluator, evaluator.config, target / "evaluator", dtype=torch.float16)
+size = sum(p.stat().st_size for p in target.rglob("*") if p.is_file())
+print(f"bundled {target}: {size / 2**20:.2f} MiB")
+
+half = MaskControlPipeline.from_pretrained(target)
+signal = load_control("examples/zigzag_wave.json")
+texts = ["a person walks forward", "a person jumps in place", "a person walks in a zigzag and waves"]
+for schedule, control in (("none", None), ("fast", signal)):
+    lengths = [signal.length] * len(texts)
+    a = pipe(texts, lengths, control=control, seed=0, schedule=schedule).joints
+    b = half(texts, lengths, control=control, seed=0, schedule=schedule).joints
+    print(f"{schedule}: max |fp32 - fp16| joint difference {np.abs(a - b).max() * 1000:.3f} mm")
