@@ -1,6 +1,6 @@
 """Copies a trained model folder into the package as the bundled default model, in float16 storage.
 
-usage: python scripts/bundle_model.py runs/small [src/maskcontrol/pretrained/default]
+usage: python scripts/bundle_model.py runs/small [src/maskcontrol/pretrained/default] [--no-residual]
 Prints the folder size and the largest joint difference between fp32 and fp16 weights on a few generations.
 """
 
@@ -16,9 +16,12 @@ from maskcontrol.control import load_control
 from maskcontrol.evaluator import Evaluator
 from maskcontrol.pipeline import MaskControlPipeline
 
-source = Path(sys.argv[1])
-target = Path(sys.argv[2]) if len(sys.argv) > 2 else Path("src/maskcontrol/pretrained/default")
+args = [a for a in sys.argv[1:] if not a.startswith("--")]
+source = Path(args[0])
+target = Path(args[1]) if len(args) > 1 else Path("src/maskcontrol/pretrained/default")
 pipe = MaskControlPipeline.from_pretrained(source)
+if "--no-residual" in sys.argv:  # base layer only (the residual transformer is optional in generation)
+    pipe.residual = None
 if target.exists():
     shutil.rmtree(target)
 pipe.save_pretrained(target, dtype=torch.float16)
@@ -36,3 +39,7 @@ for schedule, control in (("none", None), ("fast", signal)):
     a = pipe(texts, lengths, control=control, seed=0, schedule=schedule).joints
     b = half(texts, lengths, control=control, seed=0, schedule=schedule).joints
     print(f"{schedule}: max |fp32 - fp16| joint difference {np.abs(a - b).max() * 1000:.3f} mm")
+    if control is not None:  # sampling may branch differently: compare the control error instead
+        for name, joints in (("fp32", a), ("fp16", b)):
+            error = np.linalg.norm(joints[:, : signal.length] - signal.targets, axis=-1)[:, signal.mask]
+            print(f"  {name}: mean control error {error.mean() * 100:.2f} cm, max {error.max() * 100:.2f} cm")

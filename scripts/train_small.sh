@@ -13,8 +13,8 @@ run() {  # stage steps batch [extra args]
     --steps "$n" --log-every 50 --save-every 250 $resume "$@"
 }
 run tokenizer 500 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
-run transformer 800 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
-run residual 400 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
-run control 250 --batch-size 16 --lr 2e-4 --warmup 25 --eval-every 0
-run evaluator 400 --batch-size 32 --lr 2e-4 --warmup 25 --eval-every 0
+run transformer 600 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
+run residual 300 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
+run control 160 --batch-size 16 --lr 2e-4 --warmup 25 --eval-every 0
+run evaluator 300 --batch-size 32 --lr 2e-4 --warmup 25 --eval-every 0
 echo "== done $(date -u +%FT%TZ)"

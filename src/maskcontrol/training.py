@@ -223,7 +223,7 @@ def fit(
             scheduler.step()
             step += 1
             batch_in_epoch = batch_index + 1
-            for key, value in {"loss": float(loss), **step_metrics}.items():
+            for key, value in {"loss": loss.item(), **step_metrics}.items():
                 running[key] = running.get(key, 0.0) + float(value)
             if env.is_main and (step % config.log_every == 0 or step == config.steps):
                 averaged = {k: v / config.log_every for k, v in running.items()}
