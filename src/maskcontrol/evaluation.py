@@ -193,7 +193,7 @@ def _control_protocol(
 
 
 def _build_registry() -> dict[str, Protocol]:
-    protocols = [Protocol("t2m", "Text-to-motion, no control (HumanML3D test)", "tab2")]
+    protocols = [Protocol("t2m", "Text-to-motion, no control", "tab2")]
     protocols.append(_control_protocol(
         "pelvis", "Pelvis control (GMD / OmniControl pelvis-only protocol)", "fixed", (sk.PELVIS,), "Pelvis"))
     for joint in (sk.LEFT_FOOT, sk.RIGHT_FOOT, sk.HEAD, sk.LEFT_WRIST, sk.RIGHT_WRIST):
