@@ -1,4 +1,4 @@
-"""Kinematic checks of a timeline or edit output folder (`maskcontrol timeline ... --out DIR` / `maskcontrol edit`).
+"""Kinematic checks of a timeline or edit output folder (from `maskcontrol timeline` or `maskcontrol edit`).
 
     .venv/bin/python scripts/timeline_check.py DIR [--json checks.json]
 
@@ -7,8 +7,8 @@ For every entry (or the edit) it compares its part inside its span with the same
     (how much the part itself moves, with the walk taken out);
   - for parts with a wrist: wrist height above the pelvis (m), its oscillation (std of the height minus its
     1 s moving average, m), its side-to-side oscillation (the same for the body-frame lateral coordinate), and
-    the rate of side-to-side direction reversals (per second): a wave shows a raised wrist and 1-3 reversals/s;
-    "raises arms" shows the wrist height;
+    the rate of side-to-side direction reversals (per second): a wave shows a raised wrist and 1-3
+    reversals/s; "raises arms" shows in the wrist height;
   - for parts with the pelvis: pelvis horizontal speed (m/s) and pelvis height range (m) (walk, jog, jump,
     stand).
 Seams: the largest frame-to-frame joint displacement (m/frame) at window borders (each later window's overlap
@@ -33,7 +33,7 @@ BORDER_GAP = 10  # frames next to a span border left out of the "outside" statis
 
 def body_frame(joints: np.ndarray) -> np.ndarray:
     """Joints (T, 22, 3) relative to the pelvis, turned so that each frame faces +Z (x: left, y: up)."""
-    rel = joints - joints[:, sk.PELVIS: sk.PELVIS + 1] * np.array([1.0, 0.0, 1.0])
+    rel = joints - joints[:, sk.PELVIS : sk.PELVIS + 1] * np.array([1.0, 0.0, 1.0])
     out = np.empty_like(rel)
     for t, pose in enumerate(joints):
         yaw = facing_yaw(pose)
@@ -94,10 +94,15 @@ def check_entry(joints: np.ndarray, local: np.ndarray, part: str, start: int, en
     frames = np.arange(len(joints))
     inside = frames[start:end]
     outside = frames[(frames < start - BORDER_GAP) | (frames >= end + BORDER_GAP)]
-    return {"inside": _stats(joints, local, part_joints, inside),
-            "outside": _stats(joints, local, part_joints, outside),
-            "span_borders": border_jumps(joints, [b for b in (start, end) if 0 < b < len(joints)],
-                                         joints_subset=part_joints) if 0 < start or end < len(joints) else None}
+    return {
+        "inside": _stats(joints, local, part_joints, inside),
+        "outside": _stats(joints, local, part_joints, outside),
+        "span_borders": border_jumps(
+            joints, [b for b in (start, end) if 0 < b < len(joints)], joints_subset=part_joints
+        )
+        if 0 < start or end < len(joints)
+        else None,
+    }
 
 
 def load_folder(folder: Path) -> tuple[np.ndarray, list[dict], list[dict]]:
@@ -105,14 +110,22 @@ def load_folder(folder: Path) -> tuple[np.ndarray, list[dict], list[dict]]:
     timeline = folder / "timeline.json"
     if timeline.is_file():
         data = json.loads(timeline.read_text())
-        entries = [{"text": e["text"], "part": e["part"], "start": e["start_frame"], "end": e["end_frame"]}
-                   for e in data["entries"]]
+        entries = [
+            {"text": e["text"], "part": e["part"], "start": e["start_frame"], "end": e["end_frame"]}
+            for e in data["entries"]
+        ]
         return joints, entries, data["windows"]
     report = json.loads((folder / "report.json").read_text())
     if report.get("kind") != "edit":
-        raise SystemExit(f"{folder}: neither a timeline (timeline.json) nor an edit (report.json kind 'edit')")
+        raise SystemExit(
+            f"{folder}: neither a timeline (timeline.json) nor an edit (report.json kind 'edit')"
+        )
     start, end = report["span_frames"]
-    return joints, [{"text": report["text"], "part": report["part"], "start": start, "end": end}], report["windows"]
+    return (
+        joints,
+        [{"text": report["text"], "part": report["part"], "start": start, "end": end}],
+        report["windows"],
+    )
 
 
 def _fmt(value) -> str:
@@ -133,24 +146,32 @@ def main(argv: list[str] | None = None) -> int:
         results["entries"].append({**e, **check})
         lines.append(f"\n[{e['part']}] {e['text']!r}  {e['start'] / sk.FPS:g}-{e['end'] / sk.FPS:g} s")
         for key in sorted(set(check["inside"]) | set(check["outside"])):
-            lines.append(f"  {key:28s} inside {_fmt(check['inside'].get(key, '-')):>8s}   "
-                         f"outside {_fmt(check['outside'].get(key, '-')):>8s}")
+            lines.append(
+                f"  {key:28s} inside {_fmt(check['inside'].get(key, '-')):>8s}   "
+                f"outside {_fmt(check['outside'].get(key, '-')):>8s}"
+            )
         if check["span_borders"]:
             b = check["span_borders"]
-            lines.append(f"  span-border jump (part)      {b['max_at_borders']:.3f} m/frame  vs p99 "
-                         f"{b['p99_elsewhere']:.3f}, median {b['median_elsewhere']:.3f}")
+            lines.append(
+                f"  span-border jump (part)      {b['max_at_borders']:.3f} m/frame  vs p99 "
+                f"{b['p99_elsewhere']:.3f}, median {b['median_elsewhere']:.3f}"
+            )
     borders = window_borders(windows)
     results["window_borders"] = border_jumps(joints, borders) if borders else None
     results["all_steps"] = border_jumps(joints, [])
     if borders:
         b = results["window_borders"]
-        lines.append(f"\nwindow seams at frames {borders}: max jump {b['max_at_borders']:.3f} m/frame vs p99 "
-                     f"{b['p99_elsewhere']:.3f}, median {b['median_elsewhere']:.3f}, max elsewhere "
-                     f"{b['max_elsewhere']:.3f} (ratio to p99 {b['max_at_borders'] / b['p99_elsewhere']:.2f})")
+        lines.append(
+            f"\nwindow seams at frames {borders}: max jump {b['max_at_borders']:.3f} m/frame vs p99 "
+            f"{b['p99_elsewhere']:.3f}, median {b['median_elsewhere']:.3f}, max elsewhere "
+            f"{b['max_elsewhere']:.3f} (ratio to p99 {b['max_at_borders'] / b['p99_elsewhere']:.2f})"
+        )
         mismatch = [w.get("overlap_mismatch") for w in windows if w.get("overlap_mismatch")]
         if mismatch:
-            lines.append("overlap mismatch before the cross-fade (cm, mean/max): "
-                         + ", ".join(f"{m['mean_cm']:.1f}/{m['max_cm']:.1f}" for m in mismatch))
+            lines.append(
+                "overlap mismatch before the cross-fade (cm, mean/max): "
+                + ", ".join(f"{m['mean_cm']:.1f}/{m['max_cm']:.1f}" for m in mismatch)
+            )
     else:
         lines.append("\none window: no window seams")
     sys.stdout.write("\n".join(lines) + "\n")

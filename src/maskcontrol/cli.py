@@ -117,8 +117,8 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 def cmd_app(args: argparse.Namespace) -> None:
     from .app import launch_app
 
-    launch_app(args.model, host=args.host, port=args.port, max_queue=args.max_queue, allow_paper=args.allow_paper,
-               examples_dir=args.examples)
+    launch_app(args.model, host=args.host, port=args.port, max_queue=args.max_queue,
+               allow_paper=args.allow_paper, examples_dir=args.examples)
 
 
 def cmd_timeline(args: argparse.Namespace) -> None:
@@ -133,8 +133,9 @@ def cmd_timeline(args: argparse.Namespace) -> None:
 def cmd_edit(args: argparse.Namespace) -> None:
     from .timeline import edit_to_folder
 
-    paths = edit_to_folder(args.motion, args.part, args.text, Path(args.out), span=args.span, model_dir=args.model,
-                           seed=args.seed, schedule=args.schedule, video=not args.no_video, device=args.device)
+    paths = edit_to_folder(args.motion, args.part, args.text, Path(args.out), span=args.span,
+                           model_dir=args.model, seed=args.seed, schedule=args.schedule,
+                           video=not args.no_video, device=args.device)
     for path in paths:
         _out(f"wrote {path}")
 
@@ -161,6 +162,32 @@ def cmd_data_import(args: argparse.Namespace) -> None:
 
     count = import_bvh_dataset(Path(args.bvh), Path(args.captions), Path(args.out))
     _out(f"imported {count} clips to {args.out}")
+
+
+# --------------------------------------------------------------------------------------------------------------
+# benchmark
+
+
+def cmd_bench(args: argparse.Namespace) -> None:
+    from .bench import bench, format_markdown
+
+    if args.length == "clip":
+        length = None
+    else:
+        try:
+            length = int(args.length)
+        except ValueError:
+            raise InputError(f"--length must be a number of frames or 'clip', got {args.length!r}") from None
+    result = bench(
+        model_dir=args.model, preset_name=args.preset, data_dir=args.data, samples=args.samples, length=length,
+        cases=args.cases, schedules=args.schedules, batch_sizes=args.batch_sizes,
+        batch_repeats=args.batch_repeats, paper_batch_scale=args.paper_batch_scale, threads=args.threads,
+        device=args.device, seed=args.seed, out=args.out, markdown=args.markdown,
+    )
+    _out(format_markdown(result))
+    for path in (args.out, args.markdown):
+        if path:
+            _out(f"wrote {path}")
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -277,7 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--examples", default=None, help="examples folder for the presets (default: ./examples)")
     p.set_defaults(handler=cmd_app)
 
-    p = commands.add_parser("timeline", help="generate a body-part timeline (prompts per part and span, up to 60 s)")
+    p = commands.add_parser("timeline", help="generate a body-part timeline (prompts per part and span)")
     p.add_argument("spec", help="timeline .json: length_seconds and entries {text, part, start, end}")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
@@ -319,6 +346,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--captions", required=True, help="file of `name<TAB>caption` lines")
     p.add_argument("--out", required=True)
     p.set_defaults(handler=cmd_data_import)
+
+    p = commands.add_parser("bench", help="benchmark speed and control precision of the optimisation schedules")
+    source = p.add_mutually_exclusive_group()
+    source.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    source.add_argument("--preset", default=None, choices=["tiny", "small", "paper"],
+                        help="a randomly initialised model of this size (timing only; errors are meaningless)")
+    p.add_argument("--data", default=None,
+                   help="dataset folder: prompts and control targets from its test split (default: synthesized)")
+    p.add_argument("--samples", type=int, default=10, help="prompts / target sets (batch 1 runs each once)")
+    p.add_argument("--length", default="196", help="frames per motion (multiple of 4), or 'clip' (clip lengths)")
+    p.add_argument("--cases", default="sparse_pelvis,dense_pelvis,multi_joint",
+                   help="comma list of sparse_pelvis, dense_pelvis, multi_joint, wrists")
+    p.add_argument("--schedules", default="paper,fast", help="comma list of schedules (paper, fast, none)")
+    p.add_argument("--batch-sizes", default="1,32", help="comma list of batch sizes")
+    p.add_argument("--batch-repeats", type=int, default=1, help="calls per batch size above 1")
+    p.add_argument("--paper-batch-scale", type=float, default=1.0,
+                   help="time the paper schedule at batch > 1 with this fraction of its iterations and "
+                        "extrapolate (e.g. 0.1; its errors then come from batch 1 only)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="write the result JSON here (updated after every run)")
+    p.add_argument("--markdown", default=None, help="write the Markdown table here")
+    p.set_defaults(handler=cmd_bench)
     return parser
 
 

@@ -4,8 +4,10 @@ DES turns logits (B, N, K) over the base codebook into an expected code embeddin
     e = softmax((logits + g) / tau) @ codebook_0,   g ~ Gumbel(0, 1) (relaxed; optional straight-through),
 so a loss on joints decoded from e (decoder -> de-normalise -> recover_from_ric) has a gradient with respect to
 the logits. Logits Optimization runs Adam on the logits of each unmasking step, and at the end on the continuous
-latent (the sum of all quantizer layers' embeddings) directly. Everything here is a pure function of tensors and
-callables; no model state.
+latent (the sum of all quantizer layers' embeddings) directly: with AdamW as the authors do, or with a batched
+L-BFGS (`final_optimizer="lbfgs"`, our default "fast" schedule), which reaches a lower error in ~50 decoder
+passes than AdamW in 600 (the objective is a deterministic, smooth least-squares problem). Everything here is a
+pure function of tensors and callables; no model state.
 """
 
 from __future__ import annotations
@@ -26,6 +28,9 @@ LossFn = Callable[[Tensor], Tensor]
 DecodeFn = Callable[[Tensor], Tensor]
 
 
+FINAL_OPTIMIZERS = ("adam", "lbfgs")
+
+
 @dataclass(frozen=True)
 class OptimizationSchedule(_Config):
     """How much Logits Optimization to run during controlled generation."""
@@ -39,7 +44,12 @@ class OptimizationSchedule(_Config):
     gumbel: bool = True  # add fresh Gumbel noise in DES at every iteration (the authors' relaxed sampling)
     straight_through: bool = False  # DES forward uses the hard argmax code, gradient of the soft one
     tolerance: float = 0.0  # metres: a sample stops once every target is this close (0: never stop early)
-    check_every: int = 10  # iterations between tolerance checks
+    check_every: int = 10  # iterations between tolerance checks (Adam; L-BFGS checks after every step)
+    # Optimiser of the final latent: "adam" (AdamW, the authors') or "lbfgs" (batched L-BFGS with a per-sample
+    # Armijo line search; final_iterations then counts objective evaluations, i.e. decoder forward+backward
+    # passes, the same cost unit as an Adam iteration).
+    final_optimizer: str = "adam"
+    lbfgs_history: int = 10  # curvature pairs kept per sample by L-BFGS
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "step_iterations", tuple(int(i) for i in self.step_iterations))
@@ -50,6 +60,11 @@ class OptimizationSchedule(_Config):
             raise ValueError("lr and temperature must be positive")
         if self.tolerance < 0 or self.check_every <= 0:
             raise ValueError("tolerance must be >= 0 and check_every positive")
+        if self.final_optimizer not in FINAL_OPTIMIZERS:
+            raise ValueError(f"final_optimizer must be one of {', '.join(FINAL_OPTIMIZERS)}, "
+                             f"got {self.final_optimizer!r}")
+        if self.lbfgs_history < 1:
+            raise ValueError("lbfgs_history must be >= 1")
 
     def iterations_at(self, step: int) -> int:
         if not self.step_iterations:
@@ -140,6 +155,109 @@ def _adam(
     return variable.detach()
 
 
+def _lbfgs(
+    variable: Tensor,
+    objective: Callable[[Tensor], tuple[Tensor, Tensor | None]],
+    evaluations: int,
+    schedule: OptimizationSchedule,
+    *,
+    armijo: float = 1e-4,
+    max_line_search: int = 6,
+) -> Tensor:
+    """Minimise objective(variable) -> (per-sample loss (B,), per-sample max error (B,) or None) with L-BFGS.
+
+    Batched but per sample: every sample has its own curvature history, search direction and step length (the
+    samples of a batch are independent problems; one shared L-BFGS on the summed loss would mix their
+    curvatures). Each objective evaluation (one batched forward + backward) counts against `evaluations`.
+    Without curvature information (the first step, or after a reset) a sample takes a steepest-descent step of
+    Polyak length f / |g|^2 (the targets are reachable, f* ~ 0). Step lengths start at 1 and are backtracked
+    by safeguarded quadratic interpolation until the Armijo condition holds. A sample stops once its max
+    error is within the tolerance, or when even a steepest-descent step fails to decrease its loss.
+    """
+    x = variable.detach().clone()
+    batch, shape = x.shape[0], x.shape
+
+    def evaluate(point: Tensor) -> tuple[Tensor, Tensor, Tensor | None]:
+        with torch.enable_grad():
+            leaf = point.detach().requires_grad_(True)
+            loss, errors = objective(leaf)
+            (grad,) = torch.autograd.grad(loss.sum(), leaf)
+        return loss.detach(), grad.reshape(batch, -1), errors
+
+    f, g, errors = evaluate(x)
+    used = 1
+    x = x.reshape(batch, -1)
+    active = torch.ones(batch, dtype=torch.bool, device=x.device)
+    history: list[tuple[Tensor, Tensor, Tensor]] = []  # (s, y, rho) each (B, P), (B, P), (B,); rho 0: no pair
+    tiny = torch.finfo(x.dtype).tiny
+    while True:
+        done = _within_tolerance(errors, schedule.tolerance)
+        if done is not None:
+            active = active & ~done
+        active = active & torch.isfinite(f)
+        if used >= evaluations or not bool(active.any()):
+            break
+        # Two-loop recursion, per sample; H0 = gamma I with gamma = s.y / y.y of the newest pair.
+        q = g.clone()
+        coefficients = []
+        for s, y, rho in reversed(history):
+            a = rho * (s * q).sum(1)
+            q = q - a[:, None] * y
+            coefficients.append(a)
+        gamma = torch.ones(batch, dtype=x.dtype, device=x.device)
+        informed = torch.zeros(batch, dtype=torch.bool, device=x.device)
+        for s, y, rho in reversed(history):
+            newest = (rho > 0) & ~informed
+            gamma = torch.where(newest, (s * y).sum(1) / (y * y).sum(1).clamp_min(tiny), gamma)
+            informed = informed | newest
+        r = q * gamma[:, None]
+        for (s, y, rho), a in zip(history, reversed(coefficients), strict=True):
+            r = r + s * (a - rho * (y * r).sum(1))[:, None]
+        direction = -r
+        slope = (g * direction).sum(1)
+        steepest = ~informed | ~(slope < 0)
+        polyak = (f / (g * g).sum(1).clamp_min(tiny))[:, None]
+        direction = torch.where(steepest[:, None], -g * polyak, direction)
+        direction = direction * active[:, None].to(x.dtype)
+        slope = (g * direction).sum(1)
+
+        # Backtracking line search on the Armijo condition, every sample with its own step.
+        step = torch.ones(batch, dtype=x.dtype, device=x.device)
+        accepted = ~active
+        x_new, f_new, g_new, errors_new = x.clone(), f.clone(), g.clone(), errors
+        for _ in range(max_line_search):
+            trial = x + step[:, None] * direction
+            f_trial, g_trial, errors_trial = evaluate(trial.reshape(shape))
+            used += 1
+            ok = ~accepted & (f_trial <= f + armijo * step * slope)
+            x_new = torch.where(ok[:, None], trial, x_new)
+            f_new = torch.where(ok, f_trial, f_new)
+            g_new = torch.where(ok[:, None], g_trial, g_new)
+            if errors_trial is not None and errors_new is not None:
+                errors_new = torch.where(ok, errors_trial, errors_new)
+            accepted = accepted | ok
+            if bool(accepted.all()) or used >= evaluations:
+                break
+            curvature = 2 * (f_trial - f - slope * step)
+            interpolated = torch.where(curvature > 0, -slope * step * step / curvature.clamp_min(tiny), 0.5 * step)
+            interpolated = torch.nan_to_num(interpolated, nan=0.1, posinf=0.5, neginf=0.1)
+            step = torch.where(accepted, step, torch.minimum(torch.maximum(interpolated, 0.1 * step), 0.5 * step))
+        moved = accepted & active
+        # A failed steepest-descent search means no progress is possible at this resolution: stop the sample.
+        active = active & ~(~moved & steepest)
+        s_new, y_new = x_new - x, g_new - g
+        sy = (s_new * y_new).sum(1)
+        good = moved & (sy > 1e-10 * s_new.norm(dim=1) * y_new.norm(dim=1))
+        if not bool(good.all()):  # a failed or curvature-free step restarts that sample's history
+            keep = good[:, None].to(x.dtype)
+            history = [(s * keep, y * keep, rho * good.to(x.dtype)) for s, y, rho in history]
+        history.append((s_new, y_new, torch.where(good, 1.0 / sy.clamp_min(tiny), torch.zeros_like(sy))))
+        if len(history) > schedule.lbfgs_history:
+            history.pop(0)
+        x, f, g, errors = x_new, f_new, g_new, errors_new
+    return x.reshape(shape).detach()
+
+
 def optimize_logits(
     logits: Tensor,
     codebook: Tensor,
@@ -184,7 +302,8 @@ def optimize_latent(
     error_fn: Callable[[Tensor], Tensor] | None = None,
     pad: Tensor | None = None,
 ) -> Tensor:
-    """The continuous latent (B, N, D) after `iterations` Adam steps on loss_fn(decode_fn(latent))."""
+    """The continuous latent (B, N, D) after `iterations` steps of the schedule's final optimiser (AdamW
+    iterations, or L-BFGS objective evaluations) on loss_fn(decode_fn(latent))."""
     if iterations <= 0:
         return latent
 
@@ -195,4 +314,6 @@ def optimize_latent(
         errors = error_fn(joints.detach()) if error_fn is not None else None
         return loss_fn(joints), errors
 
+    if schedule.final_optimizer == "lbfgs":
+        return _lbfgs(latent, objective, iterations, schedule)
     return _adam(latent, objective, iterations, schedule)

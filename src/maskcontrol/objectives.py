@@ -580,6 +580,8 @@ class JointTargets(BaseObjective):
                 if not 0 <= frame < limit:
                     raise InputError(f"{where}.frame {frame} is outside the motion (0..{limit - 1})")
                 points.append((frame, joint, _vector(position, 3, f"{where}.position"), weight))
+        if not points:  # every entry gave empty "frames" / "positions" lists
+            raise InputError("joint_targets needs at least one (frame, position) target")
         frames_needed = max(p[0] for p in points) + 1
         targets = torch.zeros(frames_needed, sk.NUM_JOINTS, 3, dtype=torch.float64)
         mask = torch.zeros(frames_needed, sk.NUM_JOINTS, dtype=torch.bool)
