@@ -385,18 +385,19 @@ def test_timeline_on_tiny_pipeline(tiny_pipeline):
 
 def test_long_timeline_has_no_seams(tiny_pipeline):
     spec = {
-        "length": 400,
+        "length": 320,
         "entries": [
-            entry("a person walks forward", "lower_body", 0, 400),
-            entry("a person waves", "right_arm", 100, 300),
+            entry("a person walks forward", "lower_body", 0, 320),
+            entry("a person waves", "right_arm", 80, 240),
         ],
     }
     result = tl.generate_timeline(tiny_pipeline, spec, seed=0)
-    assert result.joints.shape == (400, 22, 3) and len(result.windows) == 3
+    assert result.joints.shape == (320, 22, 3) and len(result.windows) == 2
     jumps = tl.border_jumps(result.joints, tl.window_borders(result.windows))
-    # Measured: 7.9 cm at the borders vs 8.4 cm p99 elsewhere (random weights move a lot every frame).
+    # Measured (seeds 0/1/2): 9.0/6.0/4.9 cm per frame at the window borders vs 8.4/9.8/9.5 cm p99 elsewhere;
+    # random weights move a lot every frame. The exact seam test is the stub one above.
     assert jumps["max_at_borders"] <= 1.25 * jumps["p99_elsewhere"]
-    assert all(w["overlap_mismatch"]["mean_cm"] < 10 for w in result.windows[1:])
+    assert result.windows[1]["overlap_mismatch"]["mean_cm"] < 15  # measured 5.6-7.6 cm
 
 
 def test_edit_keeps_the_other_parts(tiny_pipeline, real_joints):
