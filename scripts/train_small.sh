@@ -1,16 +1,26 @@
 #!/usr/bin/env bash
 # Trains the `small` model on a synthetic dataset, stage by stage, on CPU. Every stage resumes if interrupted.
-# usage: scripts/train_small.sh DATA_DIR MODEL_DIR [steps multiplier, default 1]
+# usage: scripts/train_small.sh DATA_DIR MODEL_DIR [steps multiplier, default 1] [INIT_MODEL_DIR]
+#   INIT_MODEL_DIR (e.g. src/maskcontrol/pretrained/default): start each stage from that model's component
+#   (fine-tuning) instead of random weights; its normaliser is kept so the weights stay valid.
+#   STAGES="tokenizer transformer" limits the stages (default: all five, in order).
 set -euo pipefail
-DATA=${1:?data folder}; MODEL=${2:?model folder}; SCALE=${3:-1}
+DATA=${1:?data folder}; MODEL=${2:?model folder}; SCALE=${3:-1}; INIT=${4:-}
 MC=${MC:-.venv/bin/maskcontrol}
+STAGES=${STAGES:-tokenizer transformer residual control evaluator}
 steps() { python3 -c "print(max(1, int($1 * $SCALE)))"; }
+mkdir -p "$MODEL"
+if [ -n "$INIT" ] && [ ! -f "$MODEL/normalizer.npy" ]; then cp "$INIT/normalizer.npy" "$INIT/pipeline.json" "$MODEL/"; fi
 run() {  # stage steps batch [extra args]
   local stage=$1 n; n=$(steps "$2"); shift 2
-  local resume=""; [ -f "$MODEL/training_state/$stage.pt" ] && resume="--resume"
-  echo "== $stage ($n steps) $(date -u +%FT%TZ)"
+  case " $STAGES " in *" $stage "*) ;; *) return 0 ;; esac
+  local start=""
+  if [ -f "$MODEL/training_state/$stage.pt" ]; then start="--resume"
+  elif [ -n "$INIT" ] && [ -d "$INIT/$stage" ]; then start="--init-from $INIT/$stage"; fi
+  echo "== $stage ($n steps) $start $(date -u +%FT%TZ)"
+  # shellcheck disable=SC2086
   /usr/bin/time -f "$stage took %e s" $MC -v train "$stage" --data "$DATA" --model "$MODEL" --preset small \
-    --steps "$n" --log-every 50 --save-every 250 $resume "$@"
+    --steps "$n" --log-every 50 --save-every 250 $start "$@"
 }
 run tokenizer 500 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
 run transformer 600 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0

@@ -1,11 +1,11 @@
 """The bad-input corpus (tests/bad_inputs/cases.json): every malformed or hostile input gives one clear line.
 
-For each case the CLI (`maskcontrol.cli.main`, in-process) must exit with code 2, print exactly one line on stderr
-starting with "error:" (no traceback) that contains the case's expected text, print nothing on stdout, and leave
-no file behind: the --out folder does not exist or stays empty, and no temporary file appears anywhere under the
-test's folders, the corpus or the model folder. Cases with an `api` entry also call that library function, which
-must raise `InputError` with a one-line message. A few cases run in a real subprocess to prove the exit code and
-the clean stderr end to end. Large inputs (a 50 MB JSON, 100k nested lists) are written at test time.
+For each case the CLI (`maskcontrol.cli.main`, in-process) must exit with code 2, print exactly one line on
+stderr starting with "error:" (no traceback) that contains the case's expected text, print nothing on stdout,
+and leave no file behind: the --out folder does not exist or stays empty, and no temporary file appears under
+the test's folders, the corpus or the model folder. Cases with an `api` entry also call that library function,
+which must raise `InputError` with a one-line message. A few cases run in a real subprocess to prove the exit
+code and the clean stderr end to end. Large inputs (a 50 MB JSON, 100k nested lists) are written at test time.
 """
 
 from __future__ import annotations
@@ -81,7 +81,13 @@ def mutate_model(mutation: str, folder: Path) -> Path:
     tok, tr = folder / "tokenizer", folder / "transformer"
     weights = tok / "model.safetensors"
     normalizer = folder / NORMALIZER_FILE
-    width = lambda factor: lambda m: m["config"].update(width=m["config"]["width"] * factor)  # noqa: E731
+
+    def config(**fields):
+        return lambda: _edit_config(tok / "config.json", lambda m: m["config"].update(**fields))
+
+    def width(factor):
+        return lambda m: m["config"].update(width=m["config"]["width"] * factor)
+
     actions = {
         "folder_missing": lambda: shutil.rmtree(folder),
         "missing_tokenizer": lambda: shutil.rmtree(tok),
@@ -94,9 +100,9 @@ def mutate_model(mutation: str, folder: Path) -> Path:
         "config_top_level_array": lambda: (tok / "config.json").write_text("[]"),
         "config_other_component": lambda: shutil.copy(tr / "config.json", tok / "config.json"),
         "config_wrong_width": lambda: _edit_config(tok / "config.json", width(2)),
-        "config_width_string": lambda: _edit_config(tok / "config.json", lambda m: m["config"].update(width="abc")),
-        "config_huge_width": lambda: _edit_config(tok / "config.json", lambda m: m["config"].update(width=10**12)),
-        "config_unknown_field": lambda: _edit_config(tok / "config.json", lambda m: m["config"].update(bogus=1)),
+        "config_width_string": config(width="abc"),
+        "config_huge_width": config(width=10**12),
+        "config_unknown_field": config(bogus=1),
         "config_format_2": lambda: _edit_config(tok / "config.json", lambda m: m.update(format=2)),
         "weights_truncated": lambda: weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2]),
         "weights_corrupted_header": lambda: weights.write_bytes(
@@ -108,8 +114,10 @@ def mutate_model(mutation: str, folder: Path) -> Path:
              for k, v in _state(weights).items()}, str(weights)),
         "pipeline_json_array": lambda: (folder / PIPELINE_FILE).write_text("[]"),
         "pipeline_json_non_utf8": lambda: (folder / PIPELINE_FILE).write_bytes(b"\xff{}"),
-        "pipeline_text_encoder_number": lambda: (folder / PIPELINE_FILE).write_text('{"format": 1, "text_encoder": 5}'),
-        "normalizer_pickled": lambda: normalizer.write_bytes(_npy(np.array([{"mean": 0}], dtype=object), True)),
+        "pipeline_text_encoder_number": lambda: (folder / PIPELINE_FILE).write_text(
+            '{"format": 1, "text_encoder": 5}'),
+        "normalizer_pickled": lambda: normalizer.write_bytes(
+            _npy(np.array([{"mean": 0}], dtype=object), True)),
         "normalizer_wrong_shape": lambda: normalizer.write_bytes(_npy(np.ones((3, 263), np.float32))),
         "normalizer_strings": lambda: normalizer.write_bytes(_npy(np.full((2, 263), "a"))),
         "normalizer_huge_declared_shape": lambda: normalizer.write_bytes(_huge_header_npy()),
@@ -119,7 +127,7 @@ def mutate_model(mutation: str, folder: Path) -> Path:
 
 
 def _state(weights: Path) -> dict[str, torch.Tensor]:
-    """The tensors of a safetensors file as private copies (the loaded ones map the file we overwrite next)."""
+    """The tensors of a safetensors file as private copies (we overwrite the file next)."""
     import safetensors.torch
 
     return {name: tensor.clone() for name, tensor in safetensors.torch.load(weights.read_bytes()).items()}
@@ -213,7 +221,8 @@ class Prepared:
         self.before = _snapshot(*self.watched)
 
     def check_nothing_written(self) -> None:
-        assert not self.out.exists() or not any(self.out.iterdir()), f"files left in --out: {list(self.out.iterdir())}"
+        left = list(self.out.iterdir()) if self.out.exists() else []
+        assert not left, f"files left in --out: {left}"
         after = _snapshot(*self.watched)
         assert after == self.before, f"paths appeared or vanished: {sorted(after ^ self.before)[:5]}"
 

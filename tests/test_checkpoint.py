@@ -213,3 +213,21 @@ def test_training_state_atomic_and_errors(tmp_path, monkeypatch):
         load_training_state(path)
     with pytest.raises(InputError, match="not found"):
         load_training_state(tmp_path / "missing.pt")
+
+
+def test_init_weights_from_fp16_component(tmp_path):
+    tok = trained_tokenizer()
+    save_component(tok, tok.config, tmp_path / "tok", dtype=torch.float16)
+    torch.manual_seed(1)
+    fresh = MotionTokenizer(CFG.tokenizer)
+    checkpoint.init_weights_from(fresh, fresh.config, tmp_path / "tok")
+    for name, value in tok.state_dict().items():
+        got = fresh.state_dict()[name]
+        assert got.dtype == value.dtype, name
+        if value.is_floating_point():  # fp16 storage: equal to half precision
+            assert torch.allclose(got, value.half().to(value.dtype)), name
+        else:
+            assert torch.equal(got, value), name
+    other = dataclasses.replace(CFG.tokenizer, num_codes=CFG.tokenizer.num_codes * 2)
+    with pytest.raises(InputError, match="differs in num_codes"):
+        checkpoint.init_weights_from(MotionTokenizer(other), other, tmp_path / "tok")

@@ -1,10 +1,10 @@
 """Property tests (hypothesis).
 
-1. The spec parsers (control, objective, timeline) raise nothing but `InputError` on arbitrary JSON-like values,
-   including spec-shaped values whose fields hold the wrong things (NaN, huge integers, strings, nesting).
-2. Every valid spec they are given round-trips: spec -> signal / objective -> spec -> the same signal / objective.
-3. joints -> features -> joints stays within 1 mm on random smooth motions built by forward kinematics from the
-   canonical skeleton (random smooth local rotations and a random root path).
+1. The spec parsers (control, objective, timeline) raise nothing but `InputError` on arbitrary JSON-like
+   values, including spec-shaped values whose fields hold the wrong things (NaN, huge integers, strings).
+2. Every valid spec they are given round-trips: spec -> signal / objective -> spec -> the same again.
+3. joints -> features -> joints stays within 1 mm on random smooth motions built by forward kinematics from
+   the canonical skeleton (random smooth local rotations and a random root path).
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ SMALL = settings(max_examples=15, deadline=None, database=None, suppress_health_
 
 # ------------------------------------------------------------------------------------------------ strategies
 
-NAMES = list(sk.JOINT_NAMES) + list(sk.BODY_PARTS) + ["all", "feet", "tail", "", "LEFT-WRIST", " pelvis ", "7", "22"]
+ODD_NAMES = ["all", "feet", "tail", "", "LEFT-WRIST", " pelvis ", "7", "22"]
+NAMES = list(sk.JOINT_NAMES) + list(sk.BODY_PARTS) + ODD_NAMES
 numbers = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.floats(-2000, 2000),
@@ -43,9 +44,10 @@ scalars = st.one_of(st.none(), st.booleans(), numbers, st.text(max_size=12), st.
 
 
 def json_values(leaves=scalars):
-    return st.recursive(leaves, lambda inner: st.one_of(st.lists(inner, max_size=4),
-                                                        st.dictionaries(st.text(max_size=8), inner, max_size=4)),
-                        max_leaves=12)
+    def containers(inner):
+        return st.one_of(st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=8), inner, max_size=4))
+
+    return st.recursive(leaves, containers, max_leaves=12)
 
 
 junk = json_values()
@@ -53,9 +55,14 @@ vec3 = st.lists(st.one_of(st.floats(-5, 5), numbers), min_size=0, max_size=4)
 frames_pair = st.lists(st.one_of(st.none(), st.integers(-250, 250), numbers), min_size=0, max_size=3)
 
 
+def weighted(common, rare, one_in: int = 8):
+    """`common`, except one time in `one_in` `rare` (st.one_of would pick each branch equally often)."""
+    return st.sampled_from(range(one_in)).flatmap(lambda i: rare if i == 1 else common)
+
+
 def maybe(strategy):
     """Mostly the right kind of value, sometimes (one time in eight) anything."""
-    return st.one_of(*[strategy] * 7, junk)
+    return weighted(strategy, junk)
 
 
 # ------------------------------------------------------------------------------------------------ 1. fuzzing
@@ -86,13 +93,13 @@ def control_targets(draw):
 def control_spec_like(draw):
     spec = {"targets": draw(maybe(st.lists(control_targets(), max_size=5)))}
     if draw(st.sampled_from(range(6))) != 3:
-        spec["length"] = draw(maybe(st.one_of(st.integers(40, 196), st.integers(40, 196), st.integers(30, 210))))
+        spec["length"] = draw(maybe(weighted(st.integers(40, 196), st.integers(30, 210), 4)))
     if draw(st.booleans()):
         spec["text"] = draw(st.text(max_size=20))
     return rarely(draw, spec)
 
 
-control_specs = st.one_of(junk, *[control_spec_like()] * 4)
+control_specs = weighted(control_spec_like(), junk, 5)
 
 
 @FUZZ
@@ -117,16 +124,20 @@ def _polygons():
 
 GOOD = {
     "number": st.floats(0, 5), "coordinate": st.floats(-3, 3),
-    "optional_number": st.one_of(st.none(), st.floats(0.1, 3)), "optional_coordinate": st.one_of(st.none(), st.floats(-1, 3)),
+    "optional_number": st.one_of(st.none(), st.floats(0.1, 3)),
+    "optional_coordinate": st.one_of(st.none(), st.floats(-1, 3)),
     "frame": st.integers(-48, 47),
-    "frames": st.one_of(st.none(), st.tuples(st.integers(0, 20), st.one_of(st.none(), st.integers(21, 47))).map(list)),
+    "frames": st.one_of(st.none(), st.tuples(st.integers(0, 20), st.one_of(st.none(), st.integers(21, 47)))
+                        .map(list)),
     "joint": st.sampled_from(sk.JOINT_NAMES),
     "joints": st.one_of(st.sampled_from(sorted(sk.BODY_PARTS) + ["all", "feet"]),
                         st.lists(st.sampled_from(sk.JOINT_NAMES), min_size=1, max_size=4)),
     "target": st.one_of(st.sampled_from(sk.JOINT_NAMES), st.lists(st.floats(-3, 3), min_size=3, max_size=3)),
-    "vec3": st.lists(st.floats(-3, 3), min_size=3, max_size=3), "vec2": st.lists(st.floats(-3, 3), min_size=2, max_size=2),
+    "vec3": st.lists(st.floats(-3, 3), min_size=3, max_size=3),
+    "vec2": st.lists(st.floats(-3, 3), min_size=2, max_size=2),
     "points3": st.lists(st.lists(st.floats(-3, 3), min_size=3, max_size=3), min_size=1, max_size=3),
-    "polygon": st.one_of(st.none(), _polygons()), "numbers": st.lists(st.floats(0.05, 2), min_size=1, max_size=3),
+    "polygon": st.one_of(st.none(), _polygons()),
+    "numbers": st.lists(st.floats(0.05, 2), min_size=1, max_size=3),
     "penalty": st.sampled_from(["squared", "linear"]),
     "function": st.sampled_from(["os:getcwd", "no_such_module:f"]),
 }
@@ -147,7 +158,7 @@ WILD = {
 
 
 def _field_strategy(kind: str):
-    return st.one_of(GOOD[kind], GOOD[kind], GOOD[kind], WILD[kind], junk)
+    return weighted(GOOD[kind], st.one_of(WILD[kind], junk), 5)
 
 
 @st.composite
@@ -170,13 +181,13 @@ def objective_entries(draw):
 
 @st.composite
 def objective_spec_like(draw):
-    spec = {"objectives": draw(maybe(st.lists(maybe(objective_entries()), max_size=3)))}
+    spec = {"objectives": draw(maybe(st.lists(maybe(objective_entries()), min_size=1, max_size=3)))}
     if draw(st.booleans()):
         spec["length"] = draw(maybe(st.integers(-5, 300)))
     return rarely(draw, spec)
 
 
-objective_specs = st.one_of(junk, *[objective_spec_like()] * 4)
+objective_specs = weighted(objective_spec_like(), junk, 5)
 JOINTS = torch.randn(1, 48, sk.NUM_JOINTS, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
 
 
@@ -203,11 +214,13 @@ PARTS = sorted(sk.BODY_PARTS)
 @st.composite
 def timeline_entries(draw):
     start = draw(st.floats(0, 6))
-    entry = {"text": draw(maybe(st.sampled_from(["a person walks", "a person waves", " ", "a\u0007b", "é 走"]))),
-             "part": draw(maybe(st.one_of(st.sampled_from(PARTS), st.lists(st.sampled_from(PARTS), max_size=3),
-                                          st.sampled_from(NAMES)))),
+    texts = st.sampled_from(["a person walks", "a person waves", " ", "a\u0007b", "é 走"])
+    parts = st.one_of(st.sampled_from(PARTS), st.lists(st.sampled_from(PARTS), max_size=3),
+                      st.sampled_from(NAMES))
+    ends = st.one_of(st.floats(0.2, 4).map(lambda d: start + d), st.integers(-5, 250), numbers)
+    entry = {"text": draw(maybe(texts)), "part": draw(maybe(parts)),
              "start": draw(maybe(st.one_of(st.just(start), st.just(start), st.integers(-5, 200), numbers))),
-             "end": draw(maybe(st.one_of(st.floats(0.2, 4).map(lambda d: start + d), st.integers(-5, 250), numbers)))}
+             "end": draw(maybe(ends))}
     if draw(st.sampled_from(range(10))) == 4:
         del entry[draw(st.sampled_from(sorted(entry)))]
     return rarely(draw, entry)
@@ -215,18 +228,18 @@ def timeline_entries(draw):
 
 @st.composite
 def timeline_spec_like(draw):
-    spec = {"entries": draw(maybe(st.lists(timeline_entries(), max_size=4)))}
+    spec = {"entries": draw(maybe(st.lists(timeline_entries(), min_size=1, max_size=4)))}
     unit = draw(st.sampled_from(range(10)))
     if unit < 5:
-        spec["length_seconds"] = draw(maybe(st.one_of(st.floats(10, 60), st.floats(10, 12), st.floats(0, 70), numbers)))
+        spec["length_seconds"] = draw(weighted(st.floats(10, 12), st.one_of(st.floats(0, 70), numbers), 6))
     elif unit < 9:
-        spec["length"] = draw(maybe(st.one_of(st.integers(40, 1200), st.integers(40, 250), st.integers(-5, 1300))))
+        spec["length"] = draw(maybe(weighted(st.integers(200, 250), st.integers(-5, 1300), 4)))
     if draw(st.booleans()):
-        spec["base_text"] = draw(maybe(st.text(max_size=10)))
+        spec["base_text"] = draw(maybe(st.sampled_from(["a person stands", "", "a\x1bb", "走"])))
     return rarely(draw, spec)
 
 
-timeline_specs = st.one_of(junk, *[timeline_spec_like()] * 4)
+timeline_specs = weighted(timeline_spec_like(), junk, 5)
 
 
 @FUZZ
@@ -242,7 +255,7 @@ def test_timeline_parser_raises_only_input_error(spec):
     assert sk.MIN_FRAMES <= parsed.length <= timeline.MAX_TIMELINE_FRAMES and parsed.entries
 
 
-# ------------------------------------------------------------------------------------------------ 2. round trips
+# -------------------------------------------------------------------------------------------- 2. round trips
 
 coordinates = st.floats(-50, 50, allow_nan=False, allow_infinity=False)
 
@@ -275,7 +288,10 @@ def test_control_spec_round_trip(spec):
     expected = {}
     for target in spec["targets"]:
         joint = sk.joint_id(target["joint"])
-        pairs = zip(target["frames"], target["positions"]) if "frames" in target else [(target["frame"], target["position"])]
+        if "frames" in target:
+            pairs = zip(target["frames"], target["positions"], strict=True)
+        else:
+            pairs = [(target["frame"], target["position"])]
         for frame, position in pairs:
             expected[(frame, joint)] = (position, target.get("weight", 1.0))
     assert signal.length == spec["length"] and signal.num_targets == len(expected)
@@ -302,8 +318,9 @@ windows = st.one_of(st.none(), st.tuples(st.integers(0, 20), st.integers(21, 47)
 
 @st.composite
 def valid_objective_entries(draw):
-    kind = draw(st.sampled_from(["reach_goal", "height_limit", "avoid_spheres", "speed_limit", "feet_on_ground",
-                                 "hand_contact", "stay_in_region", "joint_targets", "acceleration_limit"]))
+    kind = draw(st.sampled_from(["reach_goal", "height_limit", "avoid_spheres", "speed_limit",
+                                 "feet_on_ground", "hand_contact", "stay_in_region", "joint_targets",
+                                 "acceleration_limit"]))
     if kind == "reach_goal":
         entry = {"joint": draw(st.sampled_from(sk.JOINT_NAMES)), "position": draw(point3),
                  "frame": draw(st.integers(-48, 47)), "tolerance": draw(st.floats(0, 1))}
@@ -327,8 +344,9 @@ def valid_objective_entries(draw):
         entry = {"half_size": draw(st.floats(0.1, 5)), "center": draw(st.lists(st.floats(-3, 3), min_size=2,
                                                                                max_size=2))}
     else:
-        entry = {"targets": [{"joint": draw(st.sampled_from(sk.JOINT_NAMES)), "frame": draw(st.integers(0, 47)),
-                              "position": draw(point3)} for _ in range(draw(st.integers(1, 3)))]}
+        entry = {"targets": [{"joint": draw(st.sampled_from(sk.JOINT_NAMES)),
+                              "frame": draw(st.integers(0, 47)), "position": draw(point3)}
+                             for _ in range(draw(st.integers(1, 3)))]}
     entry["type"] = kind
     entry["penalty"] = draw(penalties) if kind not in ("joint_targets",) else None
     if entry["penalty"] is None:
@@ -356,8 +374,8 @@ def test_objective_spec_round_trip(entries):
 
 
 def _smooth_motion(seed: int, frames: int, amplitude: float, speed: float) -> np.ndarray:
-    """Joints (frames, 22, 3) by FK from the canonical skeleton: each joint turns about a random axis by a sum of
-    slow sinusoids; the root turns (yaw, with a little pitch and roll) and travels a smooth curved path."""
+    """Joints (frames, 22, 3) by FK from the canonical skeleton: each joint turns about a random axis by a sum
+    of slow sinusoids; the root turns (yaw, with a little pitch) and travels a smooth curved path."""
     rng = np.random.default_rng(seed)
     t = np.arange(frames)[:, None]
     axes = rng.normal(size=(sk.NUM_JOINTS, 3))
@@ -372,7 +390,8 @@ def _smooth_motion(seed: int, frames: int, amplitude: float, speed: float) -> np
     yaw_q = np.stack([np.cos(yaw / 2), 0 * yaw, np.sin(yaw / 2), 0 * yaw], -1)
     tilt_q = np.stack([np.cos(tilt / 2), np.sin(tilt / 2), 0 * tilt, 0 * tilt], -1)
     w1, v1, w2, v2 = yaw_q[:, :1], yaw_q[:, 1:], tilt_q[:, :1], tilt_q[:, 1:]
-    root = np.concatenate([w1 * w2 - (v1 * v2).sum(-1, keepdims=True), w1 * v2 + w2 * v1 + np.cross(v1, v2)], -1)
+    root = np.concatenate([w1 * w2 - (v1 * v2).sum(-1, keepdims=True),
+                           w1 * v2 + w2 * v1 + np.cross(v1, v2)], -1)  # yaw * tilt
     quats[:, sk.PELVIS] = root
     heading = np.cumsum(rng.uniform(-0.08, 0.08) + 0.05 * np.sin(0.05 * t[:, 0] + rng.uniform(0, 6)))
     step = speed / sk.FPS

@@ -180,8 +180,9 @@ def _pick(candidates: list[BenchSample], count: int, seed: int) -> list[BenchSam
 
 def data_samples(data_dir: str | Path, count: int, *, length: int | None = sk.MAX_FRAMES, split: str = "test",
                  seed: int = 0) -> list[BenchSample]:
-    """`count` samples from a HumanML3D-layout folder's split: clips of at least `length` frames, cropped to their
-    first `length` frames (length None: each clip's own length, up to 196, rounded down to a multiple of 4)."""
+    """`count` samples from a HumanML3D-layout folder's split: clips of at least `length` frames, cropped to
+    their first `length` frames (length None: each clip's own length, up to 196, rounded down to a multiple
+    of 4)."""
     from .dataset import read_split
     from .features import features_to_joints
 
@@ -213,7 +214,8 @@ def synthetic_samples(count: int, *, length: int | None = sk.MAX_FRAMES, seed: i
             if len(found) >= count:
                 break
     if not found:
-        raise InputError(f"no synthesized clip reached {length} frames in {max_tries} tries; use a shorter --length")
+        raise InputError(f"no synthesized clip reached {length} frames in {max_tries} tries; "
+                         "use a shorter --length")
     return _pick(found, count, seed)
 
 
@@ -433,7 +435,8 @@ class _Batch:
     seed: int
 
 
-def _control(samples: list[BenchSample], masks: list[Tensor], indices: list[int], frames: int) -> ControlTensors:
+def _control(samples: list[BenchSample], masks: list[Tensor], indices: list[int],
+             frames: int) -> ControlTensors:
     targets = torch.zeros(len(indices), frames, sk.NUM_JOINTS, 3)
     mask = torch.zeros(len(indices), frames, sk.NUM_JOINTS, dtype=torch.bool)
     for row, i in enumerate(indices):
@@ -567,12 +570,12 @@ def _extrapolated(models: MotionModels, items: list[_Batch], schedule: Optimizat
 
     out = dict(at_scale)
     out["seconds_per_motion"] = line(at_zero["seconds_per_motion"], at_scale["seconds_per_motion"])
-    out["seconds_per_call"] = [line(a, b) for a, b in zip(at_zero["seconds_per_call"], at_scale["seconds_per_call"],
-                                                            strict=True)]
+    out["seconds_per_call"] = [line(a, b) for a, b in
+                               zip(at_zero["seconds_per_call"], at_scale["seconds_per_call"], strict=True)]
     out["seconds_per_call_median"] = float(np.median(out["seconds_per_call"]))
     out["cpu_seconds_per_motion"] = line(at_zero["cpu_seconds_per_motion"], at_scale["cpu_seconds_per_motion"])
-    split = {k: line(at_zero["breakdown"]["seconds_per_motion"][k], at_scale["breakdown"]["seconds_per_motion"][k])
-             for k in COMPONENTS}
+    before, after = at_zero["breakdown"]["seconds_per_motion"], at_scale["breakdown"]["seconds_per_motion"]
+    split = {k: line(before[k], after[k]) for k in COMPONENTS}
     total = out["seconds_per_motion"]
     groups = {
         "transformer": split["transformer"] + split["control_branch"] + split["residual"],
@@ -669,6 +672,7 @@ def run_bench(
         "machine": machine_info(),
         "model": {**(info or {}), **model_info(pipe)},
         "data": {"samples": len(samples), "lengths": sorted({s.length for s in samples}),
+                 "sample_lengths": [s.length for s in samples],
                  "prompts": [s.text for s in samples], "clips": [s.name for s in samples], **text_info},
         "settings": {"cases": [c.name for c in cases], "schedules": schedules, "batch_sizes": batch_sizes,
                      "batch_repeats": batch_repeats, "paper_batch_scale": paper_batch_scale, "seed": seed,
@@ -684,6 +688,8 @@ def run_bench(
             "seconds_per_motion = wall time of generate_motion / motions (text vectors encoded beforehand); "
             "cpu_seconds_per_motion = process CPU time (all threads) / motions",
             "errors: metrics.control_errors (frame reduction); over_*_pct = share of controlled locations",
+            "goals: the issue's targets (fast >= 20x paper at <= average error on every case; a controlled "
+            "196-frame motion <= 2 s and an uncontrolled one <= 0.3 s, for the small model on 2 CPU cores)",
         ],
     }
     if (info or {}).get("random_weights"):
@@ -715,7 +721,8 @@ def run_bench(
                 result["results"][case.name][name][f"batch_{batch}"] = entry
                 errors = entry.get("errors")
                 error_text = f", avg err {errors['avg_err_cm']:.2f} cm" if errors else " (extrapolated)"
-                say(f"{case.name} {name} batch {batch}: {entry['seconds_per_motion']:.3f} s/motion{error_text}")
+                seconds = entry["seconds_per_motion"]
+                say(f"{case.name} {name} batch {batch}: {seconds:.3f} s/motion{error_text}")
                 save()
     save()
     return result
@@ -741,24 +748,28 @@ def summarize(result: dict) -> None:
             comparisons.setdefault(case, {})[name] = row
     result["vs_paper"] = comparisons
     goals: dict = {}
-    fast = {case: runs.get("fast", {}) for case, runs in result["results"].items()}
-    speedups = [comparisons.get(c, {}).get("fast", {}).get("speedup_batch_1") for c in fast]
-    ratios = [comparisons.get(c, {}).get("fast", {}).get("avg_err_ratio_batch_1") for c in fast]
-    if speedups and all(s is not None for s in speedups):
-        goals[f"fast_{GOAL_SPEEDUP:g}x_faster_every_case_batch_1"] = all(s >= GOAL_SPEEDUP for s in speedups)
-        goals["min_speedup_batch_1"] = min(speedups)
-    if ratios and all(r is not None for r in ratios):
-        goals["fast_error_not_worse_every_case"] = all(r <= 1.0 for r in ratios)
-    fast_times = [runs["batch_1"]["seconds_per_motion"] for runs in fast.values() if "batch_1" in runs]
-    lengths = result.get("data", {}).get("lengths", [])
+    rows = [by.get("fast") for by in comparisons.values() if by.get("fast")]
+    for key in (f"batch_{b}" for b in result["settings"]["batch_sizes"]):
+        speedups = [row.get(f"speedup_{key}") for row in rows]
+        if rows and None not in speedups:
+            goals[f"min_speedup_{key}"] = min(speedups)
+            goals[f"fast_{GOAL_SPEEDUP:g}x_faster_every_case_{key}"] = min(speedups) >= GOAL_SPEEDUP
+    ratios = [row.get("avg_err_ratio_batch_1") for row in rows]
+    if rows and None not in ratios:
+        goals["max_avg_err_ratio_batch_1"] = max(ratios)
+        goals["fast_error_not_worse_every_case"] = max(ratios) <= 1.0
+    full_length = result.get("data", {}).get("lengths") == [sk.MAX_FRAMES]
+    fast_times = [by["fast"]["batch_1"]["seconds_per_motion"] for by in result["results"].values()
+                  if "batch_1" in by.get("fast", {})]
     if fast_times:
         goals["fast_controlled_max_seconds_batch_1"] = max(fast_times)
-        if lengths == [sk.MAX_FRAMES]:
-            goals[f"fast_controlled_196_under_{GOAL_CONTROLLED_SECONDS:g}s"] = max(fast_times) <= GOAL_CONTROLLED_SECONDS
+        if full_length:
+            goals[f"fast_controlled_196_under_{GOAL_CONTROLLED_SECONDS:g}s"] = (
+                max(fast_times) <= GOAL_CONTROLLED_SECONDS)
     free = result.get("uncontrolled", {}).get("batch_1")
     if free:
         goals["uncontrolled_seconds_batch_1"] = free["seconds_per_motion"]
-        if lengths == [sk.MAX_FRAMES]:
+        if full_length:
             goals[f"uncontrolled_196_under_{GOAL_UNCONTROLLED_SECONDS:g}s"] = (
                 free["seconds_per_motion"] <= GOAL_UNCONTROLLED_SECONDS)
     result["goals"] = goals
@@ -770,57 +781,65 @@ def summarize(result: dict) -> None:
 def _fmt(value, spec: str = ".3g", missing: str = "–") -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return missing
+    if isinstance(value, bool):
+        return str(value)
     return format(value, spec)
 
 
+def _shares(run: dict | None) -> str:
+    share = ((run or {}).get("breakdown") or {}).get("share")
+    if not share:
+        return "–"
+    return " / ".join(f"{100 * share[k]:.0f}" for k in ("transformer", "decoder", "kinematics", "other"))
+
+
+def _seconds(run: dict | None) -> str:
+    run = run or {}
+    return _fmt(run.get("seconds_per_motion")) + ("*" if run.get("extrapolated") else "")
+
+
 def format_markdown(result: dict) -> str:
-    """The result as Markdown: a header, one table row per (case, schedule), the uncontrolled rows, goals."""
+    """The result as Markdown: a header, one table row per (case, schedule), the uncontrolled row, goals."""
     batches = [f"batch_{b}" for b in result["settings"]["batch_sizes"]]
-    model = result["model"]
+    model, machine = result["model"], result["machine"]
+    weights = " — random weights, errors meaningless" if model.get("random_weights") else ""
     lines = [
         f"Model: {model.get('source', '?')} (decoder width {model['tokenizer_width']}, transformer "
-        f"{model['transformer_layers']}x{model['transformer_width']}){' — random weights' if model.get('random_weights') else ''}; "
-        f"{result['data']['samples']} samples, lengths {result['data']['lengths']}; "
-        f"{result['machine']['cpu'] or 'cpu ?'}, {result['machine']['torch_threads']} threads, torch "
-        f"{result['machine']['torch']}.",
+        f"{model['transformer_layers']}x{model['transformer_width']}){weights}; {result['data']['samples']} "
+        f"samples, lengths {result['data']['lengths']}; {machine['cpu'] or 'cpu ?'}, "
+        f"{machine['torch_threads']} threads, torch {machine['torch']}.",
         "",
     ]
-    head = ["case", "schedule"]
-    head += [f"s/motion b{b[6:]}" for b in batches] + [f"× vs paper b{b[6:]}" for b in batches]
-    head += ["avg err cm", "max err cm", "> 50 cm %", "> 20 cm %"]
-    head += [f"peak MiB b{b[6:]}" for b in batches]
-    head += ["transformer / decoder / kinematics / other % (b1)"]
+    tags = [b.replace("batch_", "b") for b in batches]
+    head = ["case", "schedule", *(f"s/motion {t}" for t in tags), *(f"× vs paper {t}" for t in tags),
+            "avg err cm", "max err cm", "> 50 cm %", "> 20 cm %", *(f"peak MiB {t}" for t in tags),
+            f"transformer / decoder / kinematics / other % ({tags[0]})"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     first = batches[0]
     for case, by_schedule in result["results"].items():
         for name, runs in by_schedule.items():
             vs = result.get("vs_paper", {}).get(case, {}).get(name, {})
             errors = (runs.get(first) or {}).get("errors") or {}
-            row = [case, name]
-            row += [_fmt((runs.get(b) or {}).get("seconds_per_motion")) + ("*" if (runs.get(b) or {}).get("extrapolated")
-                                                                          else "") for b in batches]
-            row += [_fmt(vs.get(f"speedup_{b}"), ".1f") if name != "paper" else "1" for b in batches]
+            row = [case, name, *(_seconds(runs.get(b)) for b in batches)]
+            row += ["1" if name == "paper" else _fmt(vs.get(f"speedup_{b}"), ".1f") for b in batches]
             row += [_fmt(errors.get("avg_err_cm"), ".2f"), _fmt(errors.get("max_err_cm"), ".1f"),
                     _fmt(errors.get("over_50cm_pct"), ".1f"), _fmt(errors.get("over_20cm_pct"), ".1f")]
             row += [_fmt((runs.get(b) or {}).get("peak_mb"), ".0f") for b in batches]
-            share = ((runs.get(first) or {}).get("breakdown") or {}).get("share")
-            row.append(" / ".join(f"{100 * share[k]:.0f}" for k in ("transformer", "decoder", "kinematics", "other"))
-                       if share else "–")
+            row.append(_shares(runs.get(first)))
             lines.append("| " + " | ".join(row) + " |")
     free = result.get("uncontrolled") or {}
     if free:
-        row = ["uncontrolled", "–"] + [_fmt((free.get(b) or {}).get("seconds_per_motion")) for b in batches]
-        row += ["–"] * len(batches) + ["–"] * 4 + [_fmt((free.get(b) or {}).get("peak_mb"), ".0f") for b in batches]
-        share = ((free.get(first) or {}).get("breakdown") or {}).get("share")
-        row.append(" / ".join(f"{100 * share[k]:.0f}" for k in ("transformer", "decoder", "kinematics", "other"))
-                   if share else "–")
+        row = ["uncontrolled", "–", *(_seconds(free.get(b)) for b in batches), *(["–"] * (len(batches) + 4))]
+        row += [_fmt((free.get(b) or {}).get("peak_mb"), ".0f") for b in batches]
+        row.append(_shares(free.get(first)))
         lines.append("| " + " | ".join(row) + " |")
-    if any((runs.get(b) or {}).get("extrapolated") for by in result["results"].values() for runs in by.values()
-           for b in batches):
-        lines += ["", "\\* extrapolated linearly from a run with a fraction of the iterations (errors from batch 1)."]
+    extrapolated = any((runs.get(b) or {}).get("extrapolated") for by in result["results"].values()
+                       for runs in by.values() for b in batches)
+    if extrapolated:
+        lines += ["", "\\* extrapolated linearly in the iteration count from a run with a fraction of the "
+                  "iterations (errors are from the first batch size)."]
     if result.get("goals"):
-        lines += ["", "Goals: " + ", ".join(f"{k} = {_fmt(v, '.3g') if not isinstance(v, bool) else v}"
-                                            for k, v in result["goals"].items())]
+        lines += ["", "Goals: " + ", ".join(f"{k} = {_fmt(v)}" for k, v in result["goals"].items())]
     return "\n".join(lines) + "\n"
 
 
@@ -843,7 +862,8 @@ def bench(
     markdown: str | Path | None = None,
     progress: Callable[[str], None] | None = _log,
 ) -> dict:
-    """Load (or build) the model and the samples, run the benchmark, write JSON / Markdown; returns the result."""
+    """Load (or build) the model and the samples, run the benchmark, write JSON and Markdown; return the
+    result."""
     from .pipeline import MaskControlPipeline, default_model_dir
 
     if samples < 1 or batch_repeats < 1:

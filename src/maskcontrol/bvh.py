@@ -52,8 +52,8 @@ from .quaternion import euler_to_quat, matrix_to_quat, qbetween, qinv, qmul, qro
 
 Units = Literal["m", "cm", "mm"]
 UNIT_SCALE: dict[str, float] = {"m": 1.0, "cm": 100.0, "mm": 1000.0}  # file units per metre
-MAX_BVH_VALUE = 1e7  # largest |channel value| or |OFFSET| read (1e7 mm = 10 km, or 1e7 degrees): beyond is corrupt
-MAX_RESAMPLED_FRAMES = 200_000  # largest resampled clip (2.8 h at 20 fps; a wrong frame rate would ask far more)
+MAX_BVH_VALUE = 1e7  # largest |channel value| or |OFFSET| read (1e7 mm = 10 km, or 1e7 degrees): else corrupt
+MAX_RESAMPLED_FRAMES = 200_000  # largest resampled clip (2.8 h at 20 fps); a wrong frame rate asks far more
 
 # Names written by `write_bvh`, the SMPL body model's own joint names (also used by SMPL-to-BVH tools).
 SMPL_BVH_NAMES: tuple[str, ...] = (
@@ -167,7 +167,7 @@ def resample_joints(joints: np.ndarray, fps_in: float, fps_out: float = sk.FPS) 
         return joints
     duration = (joints.shape[0] - 1) / fps_in
     frames = math.floor(duration * fps_out + 1e-6) + 1 if math.isfinite(duration * fps_out) else math.inf
-    if frames > MAX_RESAMPLED_FRAMES:  # a wrong frame rate (Frame Time: 1000, --fps 0.001) must not eat memory
+    if frames > MAX_RESAMPLED_FRAMES:  # a wrong rate (Frame Time: 1000, --fps 0.001) must not eat memory
         raise InputError(
             f"resampling {joints.shape[0]} frames from {fps_in:g} to {fps_out:g} fps would give "
             f"{frames:.3g} frames (at most {MAX_RESAMPLED_FRAMES}); check the frame rate"

@@ -113,7 +113,8 @@ def read_component_config(folder: str | os.PathLike) -> tuple[str, dict[str, Any
     try:
         meta = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError, RecursionError) as e:  # also UnicodeDecodeError, integers of > 4300 digits
-        raise InputError(f"{path} is not valid JSON ({' '.join(str(e).split())[:150]}); re-save the component") from None
+        message = " ".join(str(e).split())[:150]
+        raise InputError(f"{path} is not valid JSON ({message}); re-save the component") from None
     if not isinstance(meta, dict) or not {"component", "config"} <= set(meta):
         raise InputError(f"{path} lacks the 'component' and 'config' entries; re-save the component")
     if meta.get("format") != FORMAT_VERSION:
@@ -140,7 +141,7 @@ def load_component(cls: type[M], folder: str | os.PathLike, *, device: str | tor
         raise InputError(
             f"{weights} is not a readable safetensors file ({type(e).__name__}); re-save it"
         ) from None
-    bad = [name for name, tensor in state.items() if tensor.is_floating_point() and not tensor.isfinite().all()]
+    bad = [name for name, t in state.items() if t.is_floating_point() and not t.isfinite().all()]
     if bad:
         raise InputError(f"{weights} holds NaN or infinite values (in {bad[0]}); re-train or re-save it")
     try:
@@ -154,6 +155,23 @@ def load_component(cls: type[M], folder: str | os.PathLike, *, device: str | tor
         first = " ".join(str(e).split())[:300]
         raise InputError(f"{weights} does not match {cls.__name__}({config_dict}): {first}") from None
     return module.to(device)
+
+
+def init_weights_from(module: nn.Module, config: Any, folder: str | os.PathLike) -> nn.Module:
+    """Load the weights of the component in `folder` into `module` (fine-tuning from an earlier model).
+
+    The component must be of the same class and config (e.g. a bundled fp16 model: weights are cast to the
+    module's dtypes). Only the weights are taken; the optimizer starts fresh.
+    """
+    source = load_component(type(module), folder)
+    if source.config.to_dict() != config.to_dict():  # type: ignore[attr-defined]
+        theirs, ours = source.config.to_dict(), config.to_dict()  # type: ignore[attr-defined]
+        diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+        raise InputError(f"{folder} has another {type(module).__name__} config (differs in {', '.join(diff)}); "
+                         "initialise from a component of the same size")
+    own = module.state_dict()
+    module.load_state_dict({k: v.to(own[k].dtype) for k, v in source.state_dict().items()}, strict=True)
+    return module
 
 
 # ----------------------------------------------------------------------------------------- training state

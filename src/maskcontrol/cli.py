@@ -74,6 +74,12 @@ def cmd_train(args: argparse.Namespace) -> None:
         control_mode=args.mode, control_joints=parse_joint_list(args.joints), logits_weight=args.logits_weight,
         motion_weight=args.motion_weight, loss_on=args.loss_on,
     )
+    if args.init_from:
+        if args.resume:
+            raise InputError("--init-from starts a new run; it cannot be combined with --resume")
+        from .checkpoint import init_weights_from
+
+        init_weights_from(task.module, task.config, Path(args.init_from))
     defaults = dict(STAGE_DEFAULTS[args.stage])
     overrides = {
         "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr, "warmup_steps": args.warmup,
@@ -194,8 +200,8 @@ def cmd_bench(args: argparse.Namespace) -> None:
 
 
 class _Parser(argparse.ArgumentParser):
-    """Usage errors (a bad option value, a missing argument) as one line on stderr with exit code 2, like every
-    other bad input; subcommand parsers inherit this class."""
+    """Usage errors (a bad option value, a missing argument) as one line on stderr with exit code 2, like
+    every other bad input; subcommand parsers inherit this class."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"error: {self.prog}: {_one_line(message)} (see {self.prog} --help)\n")
@@ -247,6 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-every", type=int, default=None)
     p.add_argument("--seed", type=int, default=3407)
     p.add_argument("--resume", action="store_true", help="continue from the stage's last checkpoint")
+    p.add_argument("--init-from", default=None,
+                   help="start from the weights of this component folder (e.g. a bundled model's transformer)")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
     p.add_argument("--text-encoder", default="minilm", help="minilm (default) or clip:/path/to/local/clip")
     p.add_argument("--mode", default="mixed", help="control: trajectory, random, cross or mixed")

@@ -130,8 +130,9 @@ def _is_integer(value) -> bool:
 
 def _clip(number: int) -> str:
     """An integer for a message: huge ones (user input) shortened."""
-    text = str(number) if abs(number) < 10**30 else f"{float(number):.3g}" if abs(number) < 10**308 else "(huge)"
-    return text
+    if abs(number) < 10**30:
+        return str(number)
+    return f"{float(number):.3g}" if abs(number) < 10**308 else "(huge)"
 
 
 def _frame(value, length: int, what: str) -> int:
@@ -214,7 +215,8 @@ def load_control(path: str | Path, *, length: int | None = None, max_frames: int
         try:
             spec = json.loads(path.read_text(encoding="utf-8"))
         except ValueError as error:  # JSONDecodeError, UnicodeDecodeError, an integer of > 4300 digits
-            raise InputError(f"control file {path} is not valid JSON: {' '.join(str(error).split())}"[:300]) from None
+            message = " ".join(str(error).split())[:200]
+            raise InputError(f"control file {path} is not valid JSON: {message}") from None
         except RecursionError:
             raise InputError(f"control file {path} is nested too deeply") from None
         signal = control_from_spec(spec, length=length, max_frames=max_frames)

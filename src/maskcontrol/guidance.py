@@ -75,9 +75,11 @@ class OptimizationSchedule(_Config):
 SCHEDULES: dict[str, OptimizationSchedule] = {
     # The authors' setting: 10 steps x 100 iterations + 600 on the latent (~1600 decoder passes per motion).
     "paper": OptimizationSchedule(),
-    # Our default: optimise only the late unmasking steps, stop once every target is within 1 cm.
+    # Our default: no per-step logits optimisation; the final latent by batched L-BFGS, at most 50 decoder
+    # passes (32x fewer than "paper"), each sample stopping once every target is within 1 cm. Measured with
+    # `maskcontrol bench` (see BENCHMARKS.md): average control error lower than or equal to "paper"'s.
     "fast": OptimizationSchedule(
-        step_iterations=(0, 0, 0, 0, 0, 0, 10, 10, 10, 20), final_iterations=200, tolerance=0.01
+        step_iterations=(0,), final_iterations=50, final_optimizer="lbfgs", lbfgs_history=30, tolerance=0.01
     ),
     # Control branch only (the ablation "without logits optimization").
     "none": OptimizationSchedule(step_iterations=(0,), final_iterations=0),
@@ -173,6 +175,12 @@ def _lbfgs(
     Polyak length f / |g|^2 (the targets are reachable, f* ~ 0). Step lengths start at 1 and are backtracked
     by safeguarded quadratic interpolation until the Armijo condition holds. A sample stops once its max
     error is within the tolerance, or when even a steepest-descent step fails to decrease its loss.
+
+    The inverse-Hessian product uses the compact representation of Byrd, Nocedal and Schnabel (1994),
+        H = gamma I + [S  gamma Y] W [S^T; gamma Y^T],
+    with the small matrices S^T Y and Y^T Y updated as pairs arrive, so a step costs a few batched matrix
+    products over the history instead of ~8 vector operations per stored pair. A sample's missing or
+    discarded pairs are zero columns, which decouple from the others.
     """
     x = variable.detach().clone()
     batch, shape = x.shape[0], x.shape
@@ -187,9 +195,17 @@ def _lbfgs(
     f, g, errors = evaluate(x)
     used = 1
     x = x.reshape(batch, -1)
+    size, memory = x.shape[1], schedule.lbfgs_history
+    options = dict(dtype=x.dtype, device=x.device)
+    pairs_s = torch.zeros(batch, memory, size, **options)  # ring buffer of steps s (zero: no pair)
+    pairs_y = torch.zeros(batch, memory, size, **options)  # ... and of gradient changes y
+    sy = torch.zeros(batch, memory, memory, **options)  # sy[b, i, j] = s_i . y_j (slot order)
+    yy = torch.zeros(batch, memory, memory, **options)  # yy[b, i, j] = y_i . y_j
+    gamma = torch.ones(batch, **options)  # H0 = gamma I, from the newest pair
+    stored = torch.zeros(batch, dtype=torch.long, device=x.device)  # valid pairs per sample
     active = torch.ones(batch, dtype=torch.bool, device=x.device)
-    history: list[tuple[Tensor, Tensor, Tensor]] = []  # (s, y, rho) each (B, P), (B, P), (B,); rho 0: no pair
     tiny = torch.finfo(x.dtype).tiny
+    iteration = 0
     while True:
         done = _within_tolerance(errors, schedule.tolerance)
         if done is not None:
@@ -197,23 +213,26 @@ def _lbfgs(
         active = active & torch.isfinite(f)
         if used >= evaluations or not bool(active.any()):
             break
-        # Two-loop recursion, per sample; H0 = gamma I with gamma = s.y / y.y of the newest pair.
-        q = g.clone()
-        coefficients = []
-        for s, y, rho in reversed(history):
-            a = rho * (s * q).sum(1)
-            q = q - a[:, None] * y
-            coefficients.append(a)
-        gamma = torch.ones(batch, dtype=x.dtype, device=x.device)
-        informed = torch.zeros(batch, dtype=torch.bool, device=x.device)
-        for s, y, rho in reversed(history):
-            newest = (rho > 0) & ~informed
-            gamma = torch.where(newest, (s * y).sum(1) / (y * y).sum(1).clamp_min(tiny), gamma)
-            informed = informed | newest
-        r = q * gamma[:, None]
-        for (s, y, rho), a in zip(history, reversed(coefficients), strict=True):
-            r = r + s * (a - rho * (y * r).sum(1))[:, None]
-        direction = -r
+        informed = stored > 0
+        if bool(informed.any()):
+            # Chronological order of the ring slots, oldest first; R = upper triangle of S^T Y in that order.
+            order = (torch.arange(memory, device=x.device) + iteration) % memory
+            sy_ordered = sy[:, order][:, :, order]
+            diagonal = torch.diagonal(sy_ordered, dim1=1, dim2=2)
+            r = torch.triu(sy_ordered, diagonal=1) + torch.diag_embed(torch.where(diagonal > 0, diagonal, 1.0))
+            a = torch.bmm(pairs_s, g[:, :, None])[:, order]  # (B, m, 1) S^T g
+            b = gamma[:, None, None] * torch.bmm(pairs_y, g[:, :, None])[:, order]  # gamma Y^T g
+            p1 = torch.linalg.solve_triangular(r, a, upper=True)  # R^-1 a
+            yy_ordered = yy[:, order][:, :, order]
+            middle = diagonal[..., None] * p1 + gamma[:, None, None] * torch.bmm(yy_ordered, p1)
+            u = torch.linalg.solve_triangular(r.transpose(1, 2), middle - b, upper=False)
+            u_slots, v_slots = torch.empty_like(u), torch.empty_like(p1)
+            u_slots[:, order], v_slots[:, order] = u, -p1
+            hg = (gamma[:, None] * g + torch.bmm(u_slots.transpose(1, 2), pairs_s)[:, 0]
+                  + gamma[:, None] * torch.bmm(v_slots.transpose(1, 2), pairs_y)[:, 0])
+            direction = -hg
+        else:
+            direction = -g
         slope = (g * direction).sum(1)
         steepest = ~informed | ~(slope < 0)
         polyak = (f / (g * g).sum(1).clamp_min(tiny))[:, None]
@@ -222,7 +241,7 @@ def _lbfgs(
         slope = (g * direction).sum(1)
 
         # Backtracking line search on the Armijo condition, every sample with its own step.
-        step = torch.ones(batch, dtype=x.dtype, device=x.device)
+        step = torch.ones(batch, **options)
         accepted = ~active
         x_new, f_new, g_new, errors_new = x.clone(), f.clone(), g.clone(), errors
         for _ in range(max_line_search):
@@ -238,22 +257,37 @@ def _lbfgs(
             accepted = accepted | ok
             if bool(accepted.all()) or used >= evaluations:
                 break
+            # Minimiser of the quadratic through f, the slope and f_trial, kept within [0.1, 0.5] x the step.
             curvature = 2 * (f_trial - f - slope * step)
-            interpolated = torch.where(curvature > 0, -slope * step * step / curvature.clamp_min(tiny), 0.5 * step)
+            interpolated = torch.where(curvature > 0, -slope * step * step / curvature.clamp_min(tiny),
+                                       0.5 * step)
             interpolated = torch.nan_to_num(interpolated, nan=0.1, posinf=0.5, neginf=0.1)
-            step = torch.where(accepted, step, torch.minimum(torch.maximum(interpolated, 0.1 * step), 0.5 * step))
+            interpolated = torch.minimum(torch.maximum(interpolated, 0.1 * step), 0.5 * step)
+            step = torch.where(accepted, step, interpolated)
         moved = accepted & active
         # A failed steepest-descent search means no progress is possible at this resolution: stop the sample.
         active = active & ~(~moved & steepest)
+
+        # Store the new pair; a failed or curvature-free step restarts that sample's history instead.
         s_new, y_new = x_new - x, g_new - g
-        sy = (s_new * y_new).sum(1)
-        good = moved & (sy > 1e-10 * s_new.norm(dim=1) * y_new.norm(dim=1))
-        if not bool(good.all()):  # a failed or curvature-free step restarts that sample's history
+        curvature = (s_new * y_new).sum(1)
+        good = moved & (curvature > 1e-10 * s_new.norm(dim=1) * y_new.norm(dim=1))
+        if not bool(good.all()):
+            reset = ~good & (stored > 0)  # (a sample with no stored pair has all-zero slots already)
+            if bool(reset.any()):
+                pairs_s[reset], pairs_y[reset], sy[reset], yy[reset] = 0.0, 0.0, 0.0, 0.0
+                stored = stored.masked_fill(reset, 0)
             keep = good[:, None].to(x.dtype)
-            history = [(s * keep, y * keep, rho * good.to(x.dtype)) for s, y, rho in history]
-        history.append((s_new, y_new, torch.where(good, 1.0 / sy.clamp_min(tiny), torch.zeros_like(sy))))
-        if len(history) > schedule.lbfgs_history:
-            history.pop(0)
+            s_new, y_new = s_new * keep, y_new * keep
+        slot = iteration % memory
+        pairs_s[:, slot], pairs_y[:, slot] = s_new, y_new
+        sy[:, :, slot] = torch.bmm(pairs_s, y_new[:, :, None])[..., 0]  # s_i . y_new
+        sy[:, slot, :] = torch.bmm(pairs_y, s_new[:, :, None])[..., 0]  # s_new . y_j
+        yy_new = torch.bmm(pairs_y, y_new[:, :, None])[..., 0]
+        yy[:, :, slot], yy[:, slot, :] = yy_new, yy_new
+        gamma = torch.where(good, curvature / (y_new * y_new).sum(1).clamp_min(tiny), gamma)
+        stored = torch.where(good, (stored + 1).clamp(max=memory), stored)
+        iteration += 1
         x, f, g, errors = x_new, f_new, g_new, errors_new
     return x.reshape(shape).detach()
 

@@ -76,7 +76,8 @@ def check_npy_header(path: Path) -> None:
         stream.seek(0)
         try:
             version = np.lib.format.read_magic(stream)
-            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            fmt = np.lib.format
+            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
             shape, _, dtype = read(stream)
         except (ValueError, EOFError, SyntaxError, TypeError, OverflowError, MemoryError) as error:
             message = " ".join(str(error).split())[:150]
@@ -87,8 +88,8 @@ def check_npy_header(path: Path) -> None:
     declared = math.prod(int(n) for n in shape) * dtype.itemsize
     if declared > data_bytes:
         raise InputError(
-            f"{path}: not a readable .npy array (truncated or corrupt: the header declares shape {tuple(shape)} "
-            f"of {dtype}, {declared} bytes, the file holds {data_bytes})"[:300]
+            f"{path}: not a readable .npy array (truncated or corrupt: the header declares shape "
+            f"{tuple(shape)} of {dtype}, {declared} bytes, the file holds {data_bytes})"
         )
 
 
@@ -181,7 +182,8 @@ def load_motion(path: str | Path, *, fps: float | None = None) -> LoadedMotion:
     array = array.astype(np.float64)
     resample = fps is not None and abs(fps - sk.FPS) > 1e-9
     if kind == "features":
-        joints = _check_range(features_to_joints(torch.as_tensor(array)).numpy(), f"{path} (joints of the features)")
+        joints = features_to_joints(torch.as_tensor(array)).numpy()
+        joints = _check_range(joints, f"{path} (joints of the features)")
         if not resample:
             return LoadedMotion(joints.astype(np.float32), array.astype(np.float32), "features")
     else:
