@@ -334,3 +334,15 @@ def test_generate_residual():
     assert (codes[~valid] == -1).all()
     again = generate_residual(res, base, cond, lengths, generator=torch.Generator().manual_seed(0))
     assert torch.equal(codes, again)
+
+
+def test_generation_restores_every_submodules_mode():
+    """A wrapper in training mode around a base in eval mode: generation must not leave the base training."""
+    from maskcontrol.control_branch import ControlBranch, ControlConfig, ControlledTransformer
+
+    base = base_model().eval()
+    branch = ControlBranch(ControlConfig(transformer=base.config), base=base).eval()
+    wrapper = ControlledTransformer(base, branch)  # nn.Module starts in training mode
+    assert wrapper.training and not base.training
+    generate_base(wrapper, torch.randn(2, COND_DIM), [4, 3], steps=2, generator=torch.Generator().manual_seed(0))
+    assert wrapper.training and not any(m.training for m in [*base.modules(), *branch.modules()])

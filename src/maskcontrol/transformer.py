@@ -534,14 +534,16 @@ def classifier_free_guidance(logits_fn: Callable[[bool], Tensor], cond_scale: fl
 
 @contextmanager
 def _eval_mode(*modules: nn.Module) -> Iterator[None]:
-    modes = [m.training for m in modules]
+    # Every submodule's flag is restored on its own: a wrapper built in training mode around modules in eval
+    # mode (ControlledTransformer around a loaded base) must not switch them to training mode on exit.
+    modes = [(sub, sub.training) for m in modules for sub in m.modules()]
     try:
         for m in modules:
             m.eval()
         yield
     finally:
-        for m, mode in zip(modules, modes, strict=True):
-            m.train(mode)
+        for sub, mode in modes:
+            sub.training = mode
 
 
 def _check_lengths(lengths: Tensor, batch: int, max_tokens: int) -> None:
