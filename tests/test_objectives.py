@@ -546,3 +546,10 @@ def test_hsi_square():
     assert task.objective(joints, lengths)[1].item() > 0
     with pytest.raises(InputError, match="unknown HSI task"):
         ob.hsi_preset("ladder", 40)
+
+
+def test_path_with_line_breaks_gives_one_line_error():
+    """Found by the fuzz test above: a spec path of '\\n' was quoted into a two-line message."""
+    with pytest.raises(InputError) as info:
+        ob.load_objective("bad\nname.txt")
+    assert "\n" not in str(info.value) and "bad" in str(info.value)

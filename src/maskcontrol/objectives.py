@@ -1211,7 +1211,7 @@ def load_objective(
                          f"got {type(source).__name__}")
     path = Path(source)
     if path.suffix.lower() != ".json":
-        raise InputError(f"objective spec must be a .json file, got {path.name}")
+        raise InputError(f"objective spec must be a .json file, got {path.name!r}")
     if not path.is_file():
         raise InputError(f"objective spec not found: {path}")
     if path.stat().st_size > MAX_SPEC_BYTES:
