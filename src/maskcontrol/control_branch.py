@@ -99,25 +99,34 @@ class ControlBranch(nn.Module):
             self.layers = MaskedTransformer(config.transformer).layers
         self.layer_zero = nn.ModuleList(_zero_linear(d) for _ in self.layers)
 
+    def encode(self, signal: Tensor) -> Tensor:
+        """The control encoder's contribution (B, N, D) to the motion positions, from a signal (B, 4 N, 7 J)."""
+        return self.input_zero(self.encoder(signal).transpose(1, 2))  # (B, N, D)
+
     def forward(
         self,
         base: MaskedTransformer,
         ids: Tensor,
         cond: Tensor,
         lengths: Tensor | Sequence[int] | None,
-        signal: Tensor,
+        signal: Tensor | None = None,
         *,
         force_uncond: bool = False,
+        encoded: Tensor | None = None,
     ) -> list[Tensor]:
         """Per-layer offsets (each (B, N + 1, D)) for `base.forward(..., layer_offsets=...)`.
 
-        signal: (B, 4 N, 7 J) from `control_input`.
+        signal: (B, 4 N, 7 J) from `control_input`; or `encoded` = `self.encode(signal)` (B, N, D), computed once
+        and reused (both CFG passes of a sampling step see the same signal).
         """
+        if encoded is None:
+            if signal is None:
+                raise ValueError("give the control signal or its encoding")
+            encoded = self.encode(signal)
         x = base.embed(ids, cond, force_uncond=force_uncond)  # (B, N + 1, D)
-        encoded = self.encoder(signal).transpose(1, 2)  # (B, N, D)
         if encoded.shape[1] != ids.shape[1]:
             raise ValueError(f"control signal gives {encoded.shape[1]} tokens, ids have {ids.shape[1]}")
-        h = torch.cat([x[:, :1], x[:, 1:] + self.input_zero(encoded)], dim=1)
+        h = torch.cat([x[:, :1], x[:, 1:] + encoded], dim=1)
         key_padding_mask = base.padding_mask(ids, lengths)
         offsets = []
         for layer, zero in zip(self.layers, self.layer_zero, strict=True):
@@ -137,6 +146,7 @@ class ControlledTransformer(nn.Module):
         self.base = base
         self.branch = branch
         self.signal: Tensor | None = None
+        self.encoded: Tensor | None = None
 
     @property
     def config(self) -> TransformerConfig:
@@ -155,10 +165,15 @@ class ControlledTransformer(nn.Module):
         return self.base.pad_id
 
     def set_signal(self, signal: Tensor | None) -> None:
+        """Use `signal` (B, 4 N, 7 J) from now on; it is encoded here, once, not in every forward."""
         self.signal = signal
+        self.encoded = None if signal is None else self.branch.encode(signal)  # (B, N, D)
 
     def forward(self, ids: Tensor, cond: Tensor, lengths=None, *, force_uncond: bool = False) -> Tensor:
-        if self.signal is None:
+        if self.encoded is None:
             return self.base(ids, cond, lengths, force_uncond=force_uncond)
-        offsets = self.branch(self.base, ids, cond, lengths, self.signal, force_uncond=force_uncond)
+        encoded = self.encoded
+        if ids.shape[0] != encoded.shape[0]:  # the doubled batch of classifier-free guidance: [cond; uncond]
+            encoded = encoded.repeat(ids.shape[0] // encoded.shape[0], 1, 1)
+        offsets = self.branch(self.base, ids, cond, lengths, force_uncond=force_uncond, encoded=encoded)
         return self.base(ids, cond, lengths, layer_offsets=offsets, force_uncond=force_uncond)

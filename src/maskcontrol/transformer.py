@@ -523,12 +523,21 @@ def sample_ids(
     return flat.reshape(probs.shape[:-1])
 
 
-def classifier_free_guidance(logits_fn: Callable[[bool], Tensor], cond_scale: float) -> Tensor:
-    """u + s (c - u), with c = logits_fn(False) and u = logits_fn(True) (unconditional); s = 1 skips u."""
-    cond_logits = logits_fn(False)
+def classifier_free_guidance(
+    forward: Callable[[Tensor, Tensor, Tensor], Tensor], inputs: Tensor, cond: Tensor, lengths: Tensor,
+    cond_scale: float,
+) -> Tensor:
+    """u + s (c - u) with c = forward(inputs, cond, lengths) and u the same with the null text; s = 1 skips u.
+
+    Both passes run as one forward of the doubled batch [conditional; unconditional] (half the calls, which is
+    what costs at small batch sizes on a CPU). The null text is the zero vector, exactly what `force_uncond`
+    feeds the condition projection, so this equals two separate passes in eval mode.
+    """
     if cond_scale == 1:
-        return cond_logits
-    uncond_logits = logits_fn(True)
+        return forward(inputs, cond, lengths)
+    both = forward(torch.cat([inputs, inputs]), torch.cat([cond, torch.zeros_like(cond)]),
+                   torch.cat([lengths, lengths]))  # (2B, N, K)
+    cond_logits, uncond_logits = both.chunk(2)
     return uncond_logits + cond_scale * (cond_logits - uncond_logits)
 
 
@@ -606,9 +615,7 @@ def generate_base(
             is_masked = mask_lowest_confidence(scores, counts)
             ids = torch.where(is_masked, model.mask_id, ids)
             current = ids
-            logits = classifier_free_guidance(
-                lambda uncond, x=current: model(x, cond, lengths, force_uncond=uncond), cond_scale
-            )
+            logits = classifier_free_guidance(model, current, cond, lengths, cond_scale)  # (B, N, K)
             if logits_hook is not None:
                 logits = logits_hook(step, logits, ids, is_masked)
             predicted = sample_ids(top_k_filter(logits, topk_ratio), temperature=temperature, gumbel=gumbel,
@@ -655,7 +662,8 @@ def generate_residual(
             q = torch.full((b,), layer, dtype=torch.long, device=device)
             current = codes.clone()
             logits = classifier_free_guidance(
-                lambda uncond, x=current, q=q: res_model(x, q, cond, lengths, force_uncond=uncond), cond_scale
+                lambda x, c, n, q=q: res_model(x, q.repeat(len(x) // b), c, n), current, cond, lengths,
+                cond_scale,
             )
             predicted = sample_ids(top_k_filter(logits, topk_ratio), temperature=temperature, gumbel=True,
                                    generator=generator)
