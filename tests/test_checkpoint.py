@@ -14,15 +14,6 @@ from maskcontrol.errors import InputError
 from maskcontrol.tokenizer import MotionTokenizer
 from maskcontrol.transformer import MaskedTransformer, ResidualTransformer, generate_base, generate_residual
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 CFG = preset("tiny")
 
 

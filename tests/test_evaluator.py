@@ -278,16 +278,7 @@ def _synthetic_pairs(
     return words, pos, sent, motions, m_len
 
 
-@pytest.fixture
-def one_thread():
-    """Tiny models train ~10x faster on one thread than on two oversubscribed ones."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-def test_contrastive_training_raises_r_precision_well_above_chance(one_thread):
+def test_contrastive_training_raises_r_precision_well_above_chance():
     g = torch.Generator().manual_seed(0)
     classes, frames = 16, 64
     table = torch.randn(classes + 8, WORD_DIM, generator=g)
@@ -454,7 +445,7 @@ def test_restricted_unpickler_refuses_globals(tmp_path):
         GloveVectorizer(tmp_path / "nowhere")
 
 
-def test_evaluator_task_runs_in_the_training_loop(tmp_path, minilm_words, one_thread):
+def test_evaluator_task_runs_in_the_training_loop(tmp_path, minilm_words):
     from maskcontrol.training import TrainConfig, fit
 
     root = _write_dataset(tmp_path / "data")

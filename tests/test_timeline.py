@@ -23,6 +23,23 @@ def spec_of(*entries, length_seconds=8.0):
     return {"length_seconds": length_seconds, "entries": list(entries)}
 
 
+def frames_spec(length, *entries):
+    """A timeline spec `length` frames long."""
+    return {"length": length, "entries": list(entries)}
+
+
+def kept_mask(frames, part, start, end):
+    """(frames, 22): True but on the joints of `part` over frames [start, end), which an entry frees."""
+    kept = np.ones((frames, 22), bool)
+    kept[start:end, list(part)] = False
+    return kept
+
+
+def kept_drift(new, old, part, start, end):
+    """How far (m) `new` lies from `old` at each (frame, joint) of `kept_mask`, flattened."""
+    return np.linalg.norm(new - old, axis=-1)[kept_mask(len(new), part, start, end)]
+
+
 # ------------------------------------------------------------------------------------------------- spec
 
 
@@ -262,7 +279,7 @@ def test_chained_windows_continue_one_motion_exactly():
     # Every window of the stub walks the same circle from its own canonical start: if the window transforms
     # are right, the stitched minute is the one analytic circle, with no seam at all.
     pipe = StubPipe(lambda length, seed: circle_walk(length))
-    spec = {"length": 1200, "entries": [entry("a person walks in a circle", "lower_body", 0, 1200)]}
+    spec = frames_spec(1200, entry("a person walks in a circle", "lower_body", 0, 1200))
     result = tl.generate_timeline(pipe, spec, seed=0)
     assert result.joints.shape == (1200, 22, 3)
     np.testing.assert_allclose(result.joints, circle_walk(1200), atol=2e-5)
@@ -301,22 +318,19 @@ def test_refinement_controls_everything_but_the_part_in_its_span():
     soft = wave.weights[40:100, sk.RIGHT_WRIST]
     assert ((soft > 0) & (soft < 1)).sum() >= 8  # soft borders
     # The stub keeps controlled joints exactly: outside the wave's part and span the result is the prior one.
-    kept = np.ones((160, 22), bool)
-    kept[40:100, list(sk.RIGHT_ARM)] = False
+    kept = kept_mask(160, sk.RIGHT_ARM, 40, 100)
     np.testing.assert_allclose(result.joints[kept], wave.targets[kept], atol=1e-6)
     assert len({c["seed"] for c in pipe.calls}) == 3
 
 
 def test_windows_take_the_entries_active_in_them():
     pipe = StubPipe(lambda length, seed: circle_walk(length))
-    spec = {
-        "length": 400,
-        "entries": [
-            entry("walks", "lower_body", 0, 200),
-            entry("jogs", "lower_body", 200, 400),
-            entry("waves", "right_arm", 50, 120),
-        ],
-    }
+    spec = frames_spec(
+        400,
+        entry("walks", "lower_body", 0, 200),
+        entry("jogs", "lower_body", 200, 400),
+        entry("waves", "right_arm", 50, 120),
+    )
     result = tl.generate_timeline(pipe, spec, seed=0)
     texts = [w["base_text"] for w in result.windows]
     assert texts == ["walks", "walks, then jogs", "jogs"]
@@ -344,13 +358,9 @@ def test_windowed_edit_keeps_the_edit_into_an_overlap(real_joints):
 
 def test_joined_base_prompt_and_short_tails():
     pipe = StubPipe(lambda length, seed: circle_walk(length))
-    spec = {
-        "length": 400,
-        "entries": [
-            entry("a person walks.", "lower_body", 0, 160),
-            entry("a person jogs", "lower_body", 160, 400),
-        ],
-    }
+    spec = frames_spec(
+        400, entry("a person walks.", "lower_body", 0, 160), entry("a person jogs", "lower_body", 160, 400)
+    )
     result = tl.generate_timeline(pipe, spec, seed=0)
     window = result.windows[1]
     assert window["base_text"] == "a person walks, then jogs"
@@ -364,33 +374,27 @@ def test_joined_base_prompt_and_short_tails():
 
 def test_timeline_on_tiny_pipeline(tiny_pipeline):
     walk = entry("a person walks", "whole_body", 0, 130)
-    base = tl.generate_timeline(tiny_pipeline, {"length": 130, "entries": [walk]}, seed=3)
+    base = tl.generate_timeline(tiny_pipeline, frames_spec(130, walk), seed=3)
     both = tl.generate_timeline(
-        tiny_pipeline,
-        {"length": 130, "entries": [walk, entry("a person waves", "right_arm", 40, 90)]},
-        seed=3,
+        tiny_pipeline, frames_spec(130, walk, entry("a person waves", "right_arm", 40, 90)), seed=3
     )
     assert base.joints.shape == both.joints.shape == (130, 22, 3) and both.features.shape == (130, 263)
-    kept = np.ones((130, 22), bool)
-    kept[40:90, list(sk.RIGHT_ARM)] = False
-    distance = np.linalg.norm(both.joints - base.joints, axis=-1)
+    drift = kept_drift(both.joints, base.joints, sk.RIGHT_ARM, 40, 90)
     # Random tiny weights, `fast` schedule: measured mean 2.8 cm, p95 8.3 cm (paper schedule: ~1 cm mean).
-    assert distance[kept].mean() < 0.06 and np.percentile(distance[kept], 95) < 0.15
+    assert drift.mean() < 0.06 and np.percentile(drift, 95) < 0.15
     report = both.entries[1]["passes"][0]
     assert report["mode"] == "refine" and report["locked"]["mean_cm"] == pytest.approx(
-        distance[kept].mean() * 100, abs=0.01
+        drift.mean() * 100, abs=0.01
     )
     assert json.dumps(both.report())  # timeline.json is plain JSON
 
 
 def test_long_timeline_has_no_seams(tiny_pipeline):
-    spec = {
-        "length": 320,
-        "entries": [
-            entry("a person walks forward", "lower_body", 0, 320),
-            entry("a person waves", "right_arm", 80, 240),
-        ],
-    }
+    spec = frames_spec(
+        320,
+        entry("a person walks forward", "lower_body", 0, 320),
+        entry("a person waves", "right_arm", 80, 240),
+    )
     result = tl.generate_timeline(tiny_pipeline, spec, seed=0)
     assert result.joints.shape == (320, 22, 3) and len(result.windows) == 2
     jumps = tl.border_jumps(result.joints, tl.window_borders(result.windows))
@@ -407,11 +411,9 @@ def test_edit_keeps_the_other_parts(tiny_pipeline, real_joints):
     )
     assert result.joints.shape == world.shape
     np.testing.assert_allclose(result.source, world, atol=1e-4)  # already on the canonical skeleton
-    kept = np.ones(world.shape[:2], bool)
-    kept[20:80, list(sk.UPPER_BODY)] = False
-    distance = np.linalg.norm(result.joints - world, axis=-1)
-    assert distance[kept].mean() < 0.06  # measured 2.4 cm with `fast` on random weights
-    assert result.report["kept_error"]["mean_cm"] == pytest.approx(distance[kept].mean() * 100, abs=0.01)
+    drift = kept_drift(result.joints, world, sk.UPPER_BODY, 20, 80)
+    assert drift.mean() < 0.06  # measured 2.4 cm with `fast` on random weights
+    assert result.report["kept_error"]["mean_cm"] == pytest.approx(drift.mean() * 100, abs=0.01)
     assert [len(w["passes"]) for w in result.report["windows"]] == [1, 0]  # the span lies in window 0
     np.testing.assert_allclose(result.joints[130:], world[130:], atol=1e-4)  # untouched window: the input
     with pytest.raises(InputError, match="keeps nothing"):
@@ -447,52 +449,22 @@ def test_cli_rejects_bad_input_before_writing(tmp_path, capsys, tiny_model_dir):
     assert not out.exists()
 
 
-def test_cli_timeline_and_edit_write_folders(tmp_path, tiny_model_dir):
+def run_cli_fast(args, out, model_dir):
+    """`maskcontrol ARGS --out OUT --model MODEL_DIR`, without logits optimisation or video: the exit code."""
     from maskcontrol.cli import main
 
+    return main([*args, "--out", str(out), "--model", str(model_dir), "--schedule", "none", "--no-video"])
+
+
+def test_cli_timeline_and_edit_write_folders(tmp_path, tiny_model_dir):
     out = tmp_path / "timeline"
-    assert (
-        main(
-            [
-                "timeline",
-                str(EXAMPLES / "timeline_walk_wave.json"),
-                "--out",
-                str(out),
-                "--model",
-                str(tiny_model_dir),
-                "--schedule",
-                "none",
-                "--no-video",
-            ]
-        )
-        == 0
-    )
+    assert run_cli_fast(["timeline", str(EXAMPLES / "timeline_walk_wave.json")], out, tiny_model_dir) == 0
     timeline = json.loads((out / "timeline.json").read_text())
     assert [e["part"] for e in timeline["entries"]] == ["lower_body", "right_arm", "left_arm+right_arm"]
     assert np.load(out / "joints.npy").shape == (160, 22, 3)
     edited = tmp_path / "edit"
-    assert (
-        main(
-            [
-                "edit",
-                str(out / "motion.bvh"),
-                "a person waves",
-                "--part",
-                "right_arm",
-                "--span",
-                "1",
-                "3",
-                "--out",
-                str(edited),
-                "--model",
-                str(tiny_model_dir),
-                "--schedule",
-                "none",
-                "--no-video",
-            ]
-        )
-        == 0
-    )
+    edit = ["edit", str(out / "motion.bvh"), "a person waves", "--part", "right_arm", "--span", "1", "3"]
+    assert run_cli_fast(edit, edited, tiny_model_dir) == 0
     report = json.loads((edited / "report.json").read_text())
     assert report["kind"] == "edit" and report["span_frames"] == [20, 60]
     assert np.load(edited / "joints.npy").shape == (160, 22, 3)

@@ -7,15 +7,6 @@ from maskcontrol.config import preset
 from maskcontrol.tokenizer import EMAQuantizer, MotionTokenizer
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    # Two threads on two shared cores oversubscribe badly; one thread is several times faster here.
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def smooth_batch(batch: int = 2, frames: int = 32, seed: int = 0) -> torch.Tensor:
     """Features (B, T, 263) that are a random rank-4 mix of slow sinusoids: learnable in a few steps."""
     g = torch.Generator().manual_seed(seed)

@@ -47,14 +47,6 @@ CAPTIONS = [
 SUBPROCESS_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="session")
 def data_dir(tmp_path_factory, real_features) -> Path:
     """A HumanML3D-layout folder: crops of the real clip, one whole-clip caption each."""

@@ -24,14 +24,6 @@ K = preset("tiny").transformer.num_codes
 COND_DIM = preset("tiny").transformer.cond_dim
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def base_model(**overrides) -> MaskedTransformer:
     torch.manual_seed(0)
     return MaskedTransformer(dataclasses.replace(preset("tiny").transformer, **overrides))

@@ -26,7 +26,9 @@ import os
 
 os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # offline: no telemetry calls
 
+import functools
 import html
+import inspect
 import json
 import logging
 import math
@@ -34,7 +36,7 @@ import shutil
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -122,6 +124,53 @@ def _fail(message: str) -> Exception:
 
     line = " ".join(str(message).split())[:300]
     return gr.Error(html.escape(line, quote=False), duration=None, print_exception=False)
+
+
+def _reported_in_one_line(generate: Callable) -> Callable:
+    """Wraps `generate` so that every failure reaches the UI as one line (gr.Error): bad input says what is
+    wrong, anything unexpected is logged with its traceback and named by its type only."""
+
+    @functools.wraps(generate)
+    def reported(*args, **kwargs):
+        try:
+            return generate(*args, **kwargs)
+        except InputError as error:
+            raise _fail(str(error)) from None
+        except Exception as error:
+            import gradio as gr
+
+            if isinstance(error, gr.Error):
+                raise
+            logger.exception("generation failed")
+            raise _fail(
+                f"generation failed ({type(error).__name__}); the server log has the details"
+            ) from None
+
+    return reported
+
+
+def _as_generate_event(generate: Callable, progress_bar) -> Callable:
+    """`generate` as the handler of the Generate button: it takes the UI values in generate's parameter
+    order and returns the outputs (video, top view, errors, files, status).
+
+    Gradio reads a handler's signature: the parameter names name the API's inputs (required, as the UI
+    sends every value), and a parameter whose default is a `gr.Progress` gets the request's progress bar.
+    So the handler wears generate's parameters, without their defaults and with `progress` defaulting to
+    `progress_bar`, instead of a copy of the parameter list."""
+
+    def on_generate(*values):
+        r = generate(*values)
+        return r.video, r.top_view, r.errors, r.files, r.status
+
+    signature = inspect.signature(generate)
+    parameters = [
+        p.replace(default=progress_bar if p.name == "progress" else inspect.Parameter.empty)
+        for p in signature.parameters.values()
+    ]
+    on_generate.__signature__ = signature.replace(
+        parameters=parameters, return_annotation=inspect.Signature.empty
+    )
+    return on_generate
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -803,6 +852,7 @@ class MaskControlApp:
 
     # -------------------------------------------------------------------------------------------- generate
 
+    @_reported_in_one_line
     def generate(
         self,
         text,
@@ -820,50 +870,7 @@ class MaskControlApp:
         progress=None,
     ) -> GenerationResult:
         """Validate everything, generate one motion and write its files; raises gr.Error (one line)."""
-        try:
-            return self._generate(
-                text,
-                length,
-                unit,
-                seed,
-                schedule,
-                preset,
-                control_file,
-                objective_file,
-                timeline_file,
-                points,
-                mode,
-                frame_mode,
-                progress,
-            )
-        except InputError as error:
-            raise _fail(str(error)) from None
-        except Exception as error:
-            import gradio as gr
 
-            if isinstance(error, gr.Error):
-                raise
-            logger.exception("generation failed")
-            raise _fail(
-                f"generation failed ({type(error).__name__}); the server log has the details"
-            ) from None
-
-    def _generate(
-        self,
-        text,
-        length,
-        unit,
-        seed,
-        schedule,
-        preset,
-        control_file,
-        objective_file,
-        timeline_file,
-        points,
-        mode,
-        frame_mode,
-        progress,
-    ) -> GenerationResult:
         def step(fraction: float, message: str) -> None:
             if progress is not None:
                 progress(fraction, desc=message)
@@ -1093,37 +1100,7 @@ class MaskControlApp:
             wrapped.__name__ = fn.__name__
             return wrapped
 
-        def on_generate(
-            text,
-            length,
-            unit,
-            seed,
-            schedule,
-            preset,
-            control_file,
-            objective_file,
-            timeline_file,
-            points,
-            mode,
-            frame_mode,
-            progress=gr.Progress(),  # noqa: B008 - Gradio's way to ask for a progress bar
-        ):
-            r = self.generate(
-                text,
-                length,
-                unit,
-                seed,
-                schedule,
-                preset,
-                control_file,
-                objective_file,
-                timeline_file,
-                points,
-                mode,
-                frame_mode,
-                progress=progress,
-            )
-            return r.video, r.top_view, r.errors, r.files, r.status
+        on_generate = _as_generate_event(self.generate, gr.Progress())
 
         def on_click(
             points,
@@ -1354,7 +1331,7 @@ class MaskControlApp:
             joint.input(lambda j: DEFAULT_HEIGHTS.get(j, 0.9), [joint], [height], **light)
             generate.click(
                 on_generate,
-                [
+                [  # in generate()'s parameter order
                     text,
                     length,
                     unit,

@@ -359,7 +359,22 @@ def format_bvh(
     bone_lengths: Literal["canonical", "motion"] = "canonical",
     helper_joints: Literal["auto", "never", "always"] = "auto",
 ) -> str:
-    """The text of the BVH file `write_bvh` writes; see `write_bvh` for the arguments."""
+    """The text of the BVH file `write_bvh` writes.
+
+    Args:
+        joints: (T, 22, 3) positions in metres, Y up, T >= 2.
+        fps: frame rate of `joints`, written as `Frame Time: 1/fps` (no resampling).
+        units: "m" (default: Blender imports it at true size with its default scale 1.0), "cm" (MotionBuilder,
+            Mixamo-style files) or "mm".
+        rotation_order: Euler order of the rotation channels, as written in the file (`ZYX` -> `Zrotation
+            Yrotation Xrotation`, intrinsic, the first axis outermost).
+        names: "smpl" (`Pelvis`, `L_Hip`, ...), "mixamo" (`Hips`, `LeftUpLeg`, ...) or 22 names in our joint
+            order.
+        bone_lengths: "canonical" (HumanML3D skeleton, default) or "motion" (each bone's mean length over the
+            clip, for motions on another skeleton).
+        helper_joints: "auto" (zero-length `<Child>_Branch` joints only under a branching joint whose children
+            are not rigid over the clip), "never" or "always".
+    """
     if units not in UNIT_SCALE:
         raise InputError(f"units must be one of {', '.join(UNIT_SCALE)}, got {units!r}")
     try:
@@ -425,43 +440,10 @@ def format_bvh(
     return "\n".join(lines) + "\n" + buffer.getvalue()
 
 
-def write_bvh(
-    path: str | Path,
-    joints: np.ndarray | Tensor,
-    fps: float = sk.FPS,
-    *,
-    units: Units = "m",
-    rotation_order: str = "ZYX",
-    names: Literal["smpl", "mixamo"] | Sequence[str] = "smpl",
-    bone_lengths: Literal["canonical", "motion"] = "canonical",
-    helper_joints: Literal["auto", "never", "always"] = "auto",
-) -> None:
-    """Export joint positions as a BVH file (written atomically).
-
-    Args:
-        path: output file.
-        joints: (T, 22, 3) positions in metres, Y up, T >= 2.
-        fps: frame rate of `joints`, written as `Frame Time: 1/fps` (no resampling).
-        units: "m" (default: Blender imports it at true size with its default scale 1.0), "cm" (MotionBuilder,
-            Mixamo-style files) or "mm".
-        rotation_order: Euler order of the rotation channels, as written in the file (`ZYX` -> `Zrotation
-            Yrotation Xrotation`, intrinsic, the first axis outermost).
-        names: "smpl" (`Pelvis`, `L_Hip`, ...), "mixamo" (`Hips`, `LeftUpLeg`, ...) or 22 names in our joint
-            order.
-        bone_lengths: "canonical" (HumanML3D skeleton, default) or "motion" (each bone's mean length over the
-            clip, for motions on another skeleton).
-        helper_joints: "auto" (zero-length `<Child>_Branch` joints only under a branching joint whose children
-            are not rigid over the clip), "never" or "always".
-    """
-    text = format_bvh(
-        joints,
-        fps,
-        units=units,
-        rotation_order=rotation_order,
-        names=names,
-        bone_lengths=bone_lengths,
-        helper_joints=helper_joints,
-    )
+def write_bvh(path: str | Path, joints: np.ndarray | Tensor, fps: float = sk.FPS, **options) -> None:
+    """Export joint positions as a BVH file at `path` (written atomically); `fps` and the keyword `options`
+    (units, rotation_order, names, bone_lengths, helper_joints) are `format_bvh`'s."""
+    text = format_bvh(joints, fps, **options)
     atomic_write(path, text.encode("utf-8"))
 
 

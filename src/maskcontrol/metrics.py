@@ -394,22 +394,10 @@ def foot_skating_ratios(
     return skating.sum(-1) / (n - 1)
 
 
-def foot_skating_ratio(
-    joints: ArrayLike,
-    lengths: ArrayLike | list | None = None,
-    *,
-    fps: float = sk.FPS,
-    height: float = 0.05,
-    speed: float = 0.5,
-    window: int = 5,
-    trim_to_length: bool = True,
-) -> float:
-    """Mean over samples of `foot_skating_ratios` (same arguments)."""
-    return float(
-        foot_skating_ratios(
-            joints, lengths, fps=fps, height=height, speed=speed, window=window, trim_to_length=trim_to_length
-        ).mean()
-    )
+def foot_skating_ratio(joints: ArrayLike, lengths: ArrayLike | list | None = None, **options) -> float:
+    """Mean over samples of `foot_skating_ratios` (same arguments: the keyword `options` are its fps,
+    height, speed, window and trim_to_length)."""
+    return float(foot_skating_ratios(joints, lengths, **options).mean())
 
 
 def max_acceleration(

@@ -609,6 +609,35 @@ def _with_anchor(targets: np.ndarray, weights: np.ndarray, anchor: np.ndarray | 
         weights[: len(anchor)] = 1.0
 
 
+def _span_pass(
+    window: Window,
+    config: TimelineConfig,
+    text: str,
+    current: np.ndarray,
+    free: Sequence[int],
+    start: int,
+    end: int,
+    anchor: np.ndarray | None,
+) -> tuple[_Pass, np.ndarray]:
+    """The pass that regenerates the `free` joints over the window's frames [start, end) from `text`,
+    keeping the rest of `current` (and the anchor) as joint control; and the mask (L, 22) of what it frees."""
+    weights = lock_weights(
+        window.length,
+        free,
+        start,
+        end,
+        margin=config.margin,
+        soft_start=start > 0,
+        soft_end=end < window.valid,
+        min_weight=config.min_weight,
+    )
+    targets = current.copy()
+    _with_anchor(targets, weights, anchor)
+    free_mask = np.zeros((window.length, sk.NUM_JOINTS), dtype=bool)
+    free_mask[start:end, list(free)] = True
+    return _Pass(text, targets, weights), free_mask
+
+
 def _base_text(
     spec: TimelineSpec, active: list[TimelineEntry], window: Window, free_start: int
 ) -> tuple[str, TimelineEntry | None]:
@@ -731,21 +760,7 @@ def generate_timeline(
             if entry.start < lo and b - a < config.margin:
                 continue  # a short tail of an entry the previous window did: its overlap carries it
             free = freed_joints(entry.joints, config.free)
-            weights = lock_weights(
-                window.length,
-                free,
-                a,
-                b,
-                margin=config.margin,
-                soft_start=a > 0,
-                soft_end=b < window.valid,
-                min_weight=config.min_weight,
-            )
-            targets = current.copy()
-            _with_anchor(targets, weights, anchor)
-            step = _Pass(entry.text, targets, weights)
-            free_mask = np.zeros((window.length, sk.NUM_JOINTS), dtype=bool)
-            free_mask[a:b, list(free)] = True
+            step, free_mask = _span_pass(window, config, entry.text, current, free, a, b, anchor)
             new, features = _run_pass(pipe, window, step, seed=seed0 + p, schedule=schedule)
             report = _pass_report(new, step, current, free_mask, window.valid)
             passes.append({"text": entry.text, "mode": "refine", "entry": entry.index, **report})
@@ -879,21 +894,7 @@ def edit_motion(
                 fade[kept:] = crossfade_weights(window.overlap - kept)
             return _WindowResult(local, None, {"passes": []}, fade)
         a, b = lo - window.start, hi - window.start
-        weights = lock_weights(
-            window.length,
-            free_joints,
-            a,
-            b,
-            margin=config.margin,
-            soft_start=a > 0,
-            soft_end=b < window.valid,
-            min_weight=config.min_weight,
-        )
-        targets = local.copy()
-        _with_anchor(targets, weights, anchor)
-        step = _Pass(text, targets, weights)
-        free_mask = np.zeros((window.length, sk.NUM_JOINTS), dtype=bool)
-        free_mask[a:b, list(free_joints)] = True
+        step, free_mask = _span_pass(window, config, text, local, free_joints, a, b, anchor)
         new, features = _run_pass(pipe, window, step, seed=int(seed) + 7919 * window.index, schedule=schedule)
         report = _pass_report(new, step, local, free_mask, window.valid)
         return _WindowResult(
