@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The numbers of EVALUATION.md: the bundled model on the embedded synthetic test split.
-# usage: scripts/run_evaluation.sh DATA_DIR OUT_DIR [LIMIT]
+# usage: scripts/run_evaluation.sh DATA_DIR OUT_DIR [LIMIT]   (THREADS=N sets torch's CPU threads)
 set -euo pipefail
 DATA=${1:?data folder}; OUT=${2:?output folder}; LIMIT=${3:-64}
 MC=${MC:-.venv/bin/maskcontrol}
@@ -8,7 +8,7 @@ mkdir -p "$OUT"
 ev() {  # name protocol [args]
   local name=$1; shift
   /usr/bin/time -f "$name took %e s" $MC evaluate --data "$DATA" --limit "$LIMIT" --no-progress \
-    --out "$OUT/$name.json" --markdown "$OUT/$name.md" "$@"
+    --out "$OUT/$name.json" --markdown "$OUT/$name.md" ${THREADS:+--threads "$THREADS"} "$@"
 }
 ev t2m --protocol t2m --repeats 2
 ev pelvis --protocol pelvis --repeats 1
