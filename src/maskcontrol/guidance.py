@@ -81,6 +81,11 @@ SCHEDULES: dict[str, OptimizationSchedule] = {
     "fast": OptimizationSchedule(
         step_iterations=(0,), final_iterations=50, final_optimizer="lbfgs", lbfgs_history=30, tolerance=0.01
     ),
+    # Like "fast" with a 6x larger L-BFGS budget: for dense or many-joint control where 50 passes run out before
+    # every target is within 1 cm (sparse control stops as early as with "fast").
+    "accurate": OptimizationSchedule(
+        step_iterations=(0,), final_iterations=300, final_optimizer="lbfgs", lbfgs_history=30, tolerance=0.01
+    ),
     # Control branch only (the ablation "without logits optimization").
     "none": OptimizationSchedule(step_iterations=(0,), final_iterations=0),
 }
