@@ -1290,7 +1290,10 @@ class MaskControlApp:
                 )
 
             canvas_inputs = [mode, preset, control_file, objective_file]
-            light = dict(queue=False, show_progress="hidden")
+            # Canvas and points events run one at a time, in order, in their own queue lane (not behind a
+            # generation): concurrent, unqueued events raced, e.g. a length change that re-spreads the (still
+            # empty) points answered after the first click and wiped its point (seen in the browser test).
+            light = dict(queue=True, concurrency_id="canvas", concurrency_limit=1, show_progress="hidden")
             canvas.select(
                 on_click,
                 [points, joint, height, length, unit, frame_mode, *canvas_inputs],
