@@ -164,8 +164,8 @@ def init_weights_from(module: nn.Module, config: Any, folder: str | os.PathLike)
     module's dtypes). Only the weights are taken; the optimizer starts fresh.
     """
     source = load_component(type(module), folder)
-    if source.config.to_dict() != config.to_dict():  # type: ignore[attr-defined]
-        theirs, ours = source.config.to_dict(), config.to_dict()  # type: ignore[attr-defined]
+    theirs, ours = source.config.to_dict(), config.to_dict()  # type: ignore[attr-defined]
+    if theirs != ours:
         diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
         raise InputError(f"{folder} has another {type(module).__name__} config (differs in {', '.join(diff)}); "
                          "initialise from a component of the same size")

@@ -145,8 +145,7 @@ class ControlledTransformer(nn.Module):
         super().__init__()
         self.base = base
         self.branch = branch
-        self.signal: Tensor | None = None
-        self.encoded: Tensor | None = None
+        self.encoded: Tensor | None = None  # the control encoding of the current signal (B, N, D)
 
     @property
     def config(self) -> TransformerConfig:
@@ -166,7 +165,6 @@ class ControlledTransformer(nn.Module):
 
     def set_signal(self, signal: Tensor | None) -> None:
         """Use `signal` (B, 4 N, 7 J) from now on; it is encoded here, once, not in every forward."""
-        self.signal = signal
         self.encoded = None if signal is None else self.branch.encode(signal)  # (B, N, D)
 
     def forward(self, ids: Tensor, cond: Tensor, lengths=None, *, force_uncond: bool = False) -> Tensor:
