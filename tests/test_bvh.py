@@ -11,7 +11,7 @@ import torch
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
-from maskcontrol import bvh
+from maskcontrol import bvh, files
 from maskcontrol import skeleton as sk
 from maskcontrol.errors import InputError
 from maskcontrol.features import features_to_joints
@@ -435,7 +435,7 @@ def test_failed_write_keeps_old_file(tmp_path, real_joints, monkeypatch):
     def fail(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(bvh.os, "replace", fail)
+    monkeypatch.setattr(files.os, "replace", fail)
     with pytest.raises(OSError, match="disk full"):
         bvh.write_bvh(path, real_joints)
     assert path.read_text() == "old"

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol import bvh
+from maskcontrol import bvh, files
 from maskcontrol.errors import InputError
 from maskcontrol.features import features_to_joints, joints_to_features
 from maskcontrol.motion_io import convert_motion, load_motion, save_motion
@@ -183,7 +183,7 @@ def test_no_partial_file_after_failing_save(tmp_path, joints, monkeypatch, to, n
     def fail(*args, **kwargs):
         raise OSError("no space left on device")
 
-    monkeypatch.setattr(bvh.os, "replace", fail)  # the one atomic writer motion_io uses
+    monkeypatch.setattr(files.os, "replace", fail)  # the one atomic writer every module uses
     with pytest.raises(OSError, match="no space"):
         save_motion(target, joints, to)
     assert target.read_bytes() == b"previous"

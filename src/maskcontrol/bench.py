@@ -40,7 +40,6 @@ import os
 import platform
 import re
 import sys
-import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
@@ -55,6 +54,7 @@ from torch import Tensor
 from . import sampling
 from . import skeleton as sk
 from .errors import InputError
+from .files import atomic_write
 from .guidance import SCHEDULES, OptimizationSchedule
 from .metrics import control_errors
 from .sampling import ControlTensors, MotionModels, generate_motion
@@ -622,14 +622,6 @@ def machine_info() -> dict:
             "torch": torch.__version__, "python": platform.python_version(), "platform": platform.platform()}
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def _log(message: str) -> None:
     sys.stderr.write(message + "\n")
     sys.stderr.flush()
@@ -698,7 +690,8 @@ def run_bench(
     def save() -> None:
         summarize(result)
         if out is not None:
-            _atomic_write(Path(out), json.dumps(result, indent=2) + "\n")
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(out, json.dumps(result, indent=2) + "\n")
 
     for batch in batch_sizes:
         say(f"batch {batch}: warming up")
@@ -901,5 +894,6 @@ def bench(
                        batch_repeats=batch_repeats, paper_batch_scale=paper_batch_scale, seed=seed, info=info,
                        out=out, progress=progress)
     if markdown is not None:
-        _atomic_write(Path(markdown), format_markdown(result))
+        Path(markdown).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(markdown, format_markdown(result))
     return result

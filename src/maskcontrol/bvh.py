@@ -34,9 +34,7 @@ from __future__ import annotations
 
 import io
 import math
-import os
 import re
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +46,7 @@ from torch import Tensor
 
 from . import skeleton as sk
 from .errors import InputError
+from .files import atomic_write
 from .quaternion import euler_to_quat, matrix_to_quat, qbetween, qinv, qmul, qrot, quat_to_euler
 
 Units = Literal["m", "cm", "mm"]
@@ -125,33 +124,6 @@ _CHILDREN: tuple[tuple[int, ...], ...] = tuple(
 )
 _BRANCHING = tuple(j for j in range(sk.NUM_JOINTS) if len(_CHILDREN[j]) > 1)  # (pelvis, spine3)
 _HELPER_TOLERANCE = 1e-4  # metres: a branch whose least-squares fit misses a child by more gets helper joints
-
-
-# ------------------------------------------------------------------------------------------------------------
-# Shared file helpers (also used by motion_io)
-
-
-def atomic_write(path: str | Path, data: bytes) -> None:
-    """Write `data` to `path` atomically: a temporary file in the same folder, then `os.replace`.
-
-    On any failure the temporary file is removed and `path` is left as it was (absent or the old content).
-    """
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise InputError(f"cannot write {path}: folder {folder} does not exist")
-    if path.is_dir():
-        raise InputError(f"cannot write {path}: it is a folder")
-    handle, temp_name = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temp_name, path)
-    except BaseException:
-        Path(temp_name).unlink(missing_ok=True)
-        raise
 
 
 def resample_joints(joints: np.ndarray, fps_in: float, fps_out: float = sk.FPS) -> np.ndarray:

@@ -12,6 +12,7 @@ Layout per feature frame t (of T-1 for T joint frames), J = 22:
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -22,7 +23,14 @@ from torch import Tensor
 
 from . import skeleton as sk
 from .errors import InputError
-from .kinematics import facing_forward, forward_kinematics, inverse_kinematics, retarget_to_canonical, root_rotations
+from .files import atomic_write
+from .kinematics import (
+    facing_forward,
+    forward_kinematics,
+    inverse_kinematics,
+    retarget_to_canonical,
+    root_rotations,
+)
 from .quaternion import cont6d_to_quat, qbetween, qinv, qmul, qrot, quat_to_cont6d
 
 FEATURE_DIM = 263
@@ -233,7 +241,9 @@ class Normalizer:
         return features * self.std + self.mean
 
     def save(self, path: str | Path) -> None:
-        np.save(Path(path), np.stack([self.mean, self.std]))
+        buffer = io.BytesIO()
+        np.save(buffer, np.stack([self.mean, self.std]))
+        atomic_write(path, buffer.getvalue())  # ranks of a multi-process run write it at once
 
     @classmethod
     def load(cls, path: str | Path) -> Normalizer:

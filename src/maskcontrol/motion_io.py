@@ -23,9 +23,10 @@ import numpy as np
 import torch
 
 from . import skeleton as sk
-from .bvh import atomic_write, read_bvh, resample_joints, write_bvh
+from .bvh import read_bvh, resample_joints, write_bvh
 from .errors import InputError
 from .features import FEATURE_DIM, features_to_joints, joints_to_features
+from .files import atomic_write
 
 MotionKind = Literal["joints", "features", "bvh"]
 TARGETS: tuple[str, ...] = ("joints", "features", "bvh")

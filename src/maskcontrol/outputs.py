@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +12,7 @@ import numpy as np
 from . import skeleton as sk
 from .bvh import write_bvh
 from .control import ControlSignal
+from .files import atomic_write
 
 
 def control_report(joints: np.ndarray, signal: ControlSignal | None) -> dict:
@@ -42,14 +42,6 @@ def control_report(joints: np.ndarray, signal: ControlSignal | None) -> dict:
         "over_50cm": round(float((all_d > 0.5).mean()), 4),
         "per_joint": per_joint,
     }
-
-
-def _atomic_json(path: Path, payload: dict) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
 
 
 def check_out_dir(out_dir: str | Path) -> Path:
@@ -105,7 +97,7 @@ def write_motion_folder(
     written.append(path)
     report = {**report, "control_error": control_report(joints, signal)}
     path = out_dir / f"{prefix}report.json"
-    _atomic_json(path, report)
+    atomic_write(path, json.dumps(report, indent=2) + "\n")
     written.append(path)
     return written
 

@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import numbers
 import os
-import secrets
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,6 +36,7 @@ from PIL import Image
 
 from maskcontrol import skeleton
 from maskcontrol.errors import InputError
+from maskcontrol.files import atomic_output
 
 # One colour per kinematic chain, in the order of skeleton.KINEMATIC_CHAINS: the body's left in blues, its
 # right in reds and oranges, so a mirrored motion is easy to spot.
@@ -234,19 +233,6 @@ def _as_output_path(path: str | os.PathLike[str], suffixes: tuple[str, ...]) -> 
     if output.is_dir():
         raise InputError(f"output path {str(output)!r} is a folder")
     return output
-
-
-@contextmanager
-def _atomic_output(path: Path) -> Iterator[Path]:
-    """Yield a temporary path beside `path`; move it onto `path` on success, delete it on failure."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.stem}.{secrets.token_hex(4)}.partial{path.suffix}")
-    try:
-        yield partial
-        os.replace(partial, path)
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -662,7 +648,8 @@ def render_animation(
         trail=bool(trail),
         camera=camera,
     )
-    with _atomic_output(output) as partial:
+    output.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_output(output) as partial:
         if output.suffix.lower() == ".mp4":
             writer = imageio.get_writer(
                 partial, format="FFMPEG", mode="I", fps=float(fps), codec="libx264", pixelformat="yuv420p",
@@ -811,6 +798,7 @@ def plot_top_view(
     if title:
         axes.set_title(title)
     figure.tight_layout()
-    with _atomic_output(output) as partial:
+    output.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_output(output) as partial:
         figure.savefig(partial, format=output.suffix.lower().lstrip("."))
     return output

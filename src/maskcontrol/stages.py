@@ -27,6 +27,7 @@ from .control_sampling import sample_training_mask
 from .dataset import MotionWindowDataset, TextMotionDataset, load_normalizer
 from .errors import InputError
 from .features import Normalizer, features_to_joints
+from .files import atomic_write
 from .text_encoder import CachedTextEncoder, load_text_encoder
 from .tokenizer import MotionTokenizer
 from .transformer import MaskedTransformer, ResidualTransformer, lengths_to_valid, masked_lm_loss, prepare_masked_inputs, q_schedule
@@ -54,9 +55,7 @@ def read_pipeline_info(model_dir: Path) -> dict:
 
 def write_pipeline_info(model_dir: Path, info: dict) -> None:
     model_dir.mkdir(parents=True, exist_ok=True)
-    tmp = model_dir / f".{PIPELINE_FILE}.tmp"
-    tmp.write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
-    tmp.replace(model_dir / PIPELINE_FILE)
+    atomic_write(model_dir / PIPELINE_FILE, json.dumps(info, indent=2, sort_keys=True) + "\n")
 
 
 def load_model_normalizer(model_dir: Path) -> Normalizer:

@@ -30,6 +30,7 @@ from einops import rearrange
 from torch import Tensor, nn
 
 from maskcontrol.errors import InputError
+from maskcontrol.files import atomic_output
 
 __all__ = [
     "BertConfig",
@@ -484,9 +485,8 @@ class CachedTextEncoder:
         path.parent.mkdir(parents=True, exist_ok=True)
         captions = list(self._cache)
         vectors = torch.stack([self._cache[c] for c in captions]) if captions else torch.zeros(0, self.dim)
-        tmp = path.with_name(f".{path.name}.tmp")
-        torch.save({"dim": self.dim, "captions": captions, "vectors": vectors}, tmp)
-        tmp.replace(path)
+        with atomic_output(path) as partial:
+            torch.save({"dim": self.dim, "captions": captions, "vectors": vectors}, partial)
 
     def load(self, path: str | Path) -> None:
         """Add the entries of a `save` file (weights-only loading; a file of another size is ignored)."""
