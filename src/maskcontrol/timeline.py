@@ -67,6 +67,7 @@ from . import skeleton as sk
 from .config import _Config
 from .control import ControlSignal
 from .errors import InputError
+from .files import atomic_write
 from .guidance import OptimizationSchedule, schedule_from_name
 
 logger = logging.getLogger(__name__)
@@ -990,7 +991,7 @@ def timeline_to_folder(
 ) -> list[Path]:
     """Validate, generate and write a timeline: the motion files plus timeline.json. Everything is checked
     before anything is generated or written."""
-    from .outputs import _atomic_json, write_motion_folder
+    from .outputs import write_motion_folder
 
     spec = load_timeline(spec_path)
     schedule_from_name(schedule)
@@ -1015,7 +1016,7 @@ def timeline_to_folder(
         out_dir, result.joints, result.features, report=report, title=title, video=video
     )
     path = out_dir / "timeline.json"
-    _atomic_json(path, result.report())
+    atomic_write(path, json.dumps(result.report(), indent=2) + "\n")
     return written + [path]
 
 
