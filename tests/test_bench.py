@@ -223,6 +223,27 @@ def test_lbfgs_samples_are_independent(tiny_pipeline, real_features):
     assert torch.allclose(batched[0], alone[0], rtol=0.05, atol=1e-6)
 
 
+@pytest.mark.parametrize("optimizer", ["lbfgs", "adam"])
+def test_per_sample_budgets_stop_each_sample_at_its_own_count(tiny_pipeline, real_features, optimizer):
+    """With budgets (4, 15), sample 0 ends where 4 steps alone take it; sample 1 goes on to 15."""
+    decode2, loss2, _, latent2 = _latent_problem(tiny_pipeline, real_features, batch=2)
+    schedule = OptimizationSchedule(final_optimizer=optimizer, gumbel=False)
+    budgeted = optimize_latent(latent2, decode2, loss2, 15, schedule, budgets=torch.tensor([4, 15]))
+    short = optimize_latent(latent2, decode2, loss2, 4, schedule)
+    full = optimize_latent(latent2, decode2, loss2, 15, schedule)
+    assert torch.allclose(budgeted[0], short[0], atol=1e-5) and not torch.allclose(budgeted[0], full[0], atol=1e-5)
+    assert torch.allclose(budgeted[1], full[1], atol=1e-5)
+
+
+def test_fast_budget_grows_with_the_controlled_joints():
+    fast = guidance.SCHEDULES["fast"]
+    budgets = fast.final_budgets(torch.tensor([0, 1, 2, 6]))
+    assert budgets.tolist() == [50, 50, 60, 100]
+    assert guidance.SCHEDULES["paper"].final_budgets(torch.tensor([1, 6])).tolist() == [600, 600]
+    with pytest.raises(ValueError):
+        OptimizationSchedule(iterations_per_extra_joint=-1)
+
+
 def test_schedule_rejects_unknown_optimizer():
     with pytest.raises(ValueError, match="final_optimizer"):
         OptimizationSchedule(final_optimizer="sgd")

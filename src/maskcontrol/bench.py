@@ -548,6 +548,7 @@ def scaled_schedule(schedule: OptimizationSchedule, scale: float) -> Optimizatio
         schedule,
         step_iterations=tuple(int(round(i * scale)) for i in schedule.step_iterations) or (0,),
         final_iterations=int(round(schedule.final_iterations * scale)),
+        iterations_per_extra_joint=int(round(schedule.iterations_per_extra_joint * scale)),
     )
 
 

@@ -37,6 +37,9 @@ class OptimizationSchedule(_Config):
 
     step_iterations: tuple[int, ...] = (100,) * 10  # Adam iterations on the logits at each unmasking step
     final_iterations: int = 600  # Adam iterations on the final continuous latent
+    # Added to a sample's final_iterations for each controlled joint beyond its first: joints that must agree
+    # (feet, wrists and head together) take more iterations to meet than one pelvis path.
+    iterations_per_extra_joint: int = 0
     lr: float = 6e-2  # Adam learning rate (logits and latent)
     betas: tuple[float, float] = (0.5, 0.9)  # AdamW betas (the authors')
     weight_decay: float = 1e-6  # AdamW weight decay
@@ -54,7 +57,8 @@ class OptimizationSchedule(_Config):
     def __post_init__(self) -> None:
         object.__setattr__(self, "step_iterations", tuple(int(i) for i in self.step_iterations))
         object.__setattr__(self, "betas", tuple(self.betas))
-        if any(i < 0 for i in self.step_iterations) or self.final_iterations < 0:
+        counts = (*self.step_iterations, self.final_iterations, self.iterations_per_extra_joint)
+        if any(i < 0 for i in counts):
             raise ValueError("iterations must be non-negative")
         if self.lr <= 0 or self.temperature <= 0:
             raise ValueError("lr and temperature must be positive")
@@ -71,15 +75,22 @@ class OptimizationSchedule(_Config):
             return 0
         return self.step_iterations[min(step, len(self.step_iterations) - 1)]
 
+    def final_budgets(self, controlled_joints: Tensor) -> Tensor:
+        """Final-latent iterations per sample (B,) for the number of controlled joints of each sample (B,)."""
+        extra = (controlled_joints - 1).clamp_min(0)
+        return self.final_iterations + self.iterations_per_extra_joint * extra
+
 
 SCHEDULES: dict[str, OptimizationSchedule] = {
     # The authors' setting: 10 steps x 100 iterations + 600 on the latent (~1600 decoder passes per motion).
     "paper": OptimizationSchedule(),
     # Our default: no per-step logits optimisation; the final latent by batched L-BFGS, at most 50 decoder
-    # passes (32x fewer than "paper"), each sample stopping once every target is within 1 cm. Measured with
-    # `maskcontrol bench` (see BENCHMARKS.md): average control error lower than or equal to "paper"'s.
+    # passes for one controlled joint (32x fewer than "paper") and 10 more per further joint (100 for six),
+    # each sample stopping once every target is within 1 cm. Measured with `maskcontrol bench` (BENCHMARKS.md):
+    # average control error lower than or equal to "paper"'s on every case.
     "fast": OptimizationSchedule(
-        step_iterations=(0,), final_iterations=50, final_optimizer="lbfgs", lbfgs_history=30, tolerance=0.01
+        step_iterations=(0,), final_iterations=50, iterations_per_extra_joint=10, final_optimizer="lbfgs",
+        lbfgs_history=30, tolerance=0.01,
     ),
     # Like "fast" with a 6x larger L-BFGS budget: for dense or many-joint control where 50 passes run out before
     # every target is within 1 cm (sparse control stops as early as with "fast").
@@ -126,21 +137,31 @@ def _within_tolerance(errors: Tensor | None, tolerance: float) -> Tensor | None:
     return errors <= tolerance
 
 
+def _budgets(iterations: int, budgets: Tensor | None, batch: int, device: torch.device) -> Tensor:
+    if budgets is None:
+        return torch.full((batch,), iterations, dtype=torch.long, device=device)
+    return torch.as_tensor(budgets, device=device).long().clamp(0, iterations)  # (B,)
+
+
 def _adam(
     variable: Tensor,
     objective: Callable[[Tensor], tuple[Tensor, Tensor | None]],
     iterations: int,
     schedule: OptimizationSchedule,
+    budgets: Tensor | None = None,
 ) -> Tensor:
     """Minimise objective(variable) -> (per-sample loss (B,), per-sample max error (B,) or None) with AdamW.
 
-    Samples whose max error is within the schedule's tolerance stop moving; all stop when every sample does.
+    Samples whose max error is within the schedule's tolerance, or whose own budget (B,) of iterations is
+    spent, stop moving; all stop when every sample does.
     """
     variable = variable.detach().clone().requires_grad_(True)
     optimizer = torch.optim.AdamW([variable], lr=schedule.lr, betas=schedule.betas,
                                   weight_decay=schedule.weight_decay)
+    budgets = _budgets(iterations, budgets, variable.shape[0], variable.device)
     active = torch.ones(variable.shape[0], dtype=torch.bool, device=variable.device)
-    for iteration in range(iterations):
+    for iteration in range(int(budgets.max()) if len(budgets) else 0):
+        active = active & (budgets > iteration)
         with torch.enable_grad():
             loss, errors = objective(variable)
             if iteration % schedule.check_every == 0:
@@ -167,6 +188,7 @@ def _lbfgs(
     objective: Callable[[Tensor], tuple[Tensor, Tensor | None]],
     evaluations: int,
     schedule: OptimizationSchedule,
+    budgets: Tensor | None = None,
     *,
     armijo: float = 1e-4,
     max_line_search: int = 6,
@@ -175,7 +197,8 @@ def _lbfgs(
 
     Batched but per sample: every sample has its own curvature history, search direction and step length (the
     samples of a batch are independent problems; one shared L-BFGS on the summed loss would mix their
-    curvatures). Each objective evaluation (one batched forward + backward) counts against `evaluations`.
+    curvatures). Each objective evaluation (one batched forward + backward) counts against `evaluations`, and
+    a sample stops once its own budget (B,) of evaluations is spent (the batch runs to the largest budget).
     Without curvature information (the first step, or after a reset) a sample takes a steepest-descent step of
     Polyak length f / |g|^2 (the targets are reachable, f* ~ 0). Step lengths start at 1 and are backtracked
     by safeguarded quadratic interpolation until the Armijo condition holds. A sample stops once its max
@@ -197,6 +220,10 @@ def _lbfgs(
             (grad,) = torch.autograd.grad(loss.sum(), leaf)
         return loss.detach(), grad.reshape(batch, -1), errors
 
+    budgets = _budgets(evaluations, budgets, batch, x.device)
+    evaluations = int(budgets.max()) if batch else 0
+    if evaluations <= 0:
+        return x
     f, g, errors = evaluate(x)
     used = 1
     x = x.reshape(batch, -1)
@@ -215,7 +242,7 @@ def _lbfgs(
         done = _within_tolerance(errors, schedule.tolerance)
         if done is not None:
             active = active & ~done
-        active = active & torch.isfinite(f)
+        active = active & torch.isfinite(f) & (budgets > used)
         if used >= evaluations or not bool(active.any()):
             break
         informed = stored > 0
@@ -340,9 +367,11 @@ def optimize_latent(
     *,
     error_fn: Callable[[Tensor], Tensor] | None = None,
     pad: Tensor | None = None,
+    budgets: Tensor | None = None,
 ) -> Tensor:
     """The continuous latent (B, N, D) after `iterations` steps of the schedule's final optimiser (AdamW
-    iterations, or L-BFGS objective evaluations) on loss_fn(decode_fn(latent))."""
+    iterations, or L-BFGS objective evaluations) on loss_fn(decode_fn(latent)); `budgets` (B,) caps each
+    sample's own steps (at most `iterations`)."""
     if iterations <= 0:
         return latent
 
@@ -354,5 +383,5 @@ def optimize_latent(
         return loss_fn(joints), errors
 
     if schedule.final_optimizer == "lbfgs":
-        return _lbfgs(latent, objective, iterations, schedule)
-    return _adam(latent, objective, iterations, schedule)
+        return _lbfgs(latent, objective, iterations, schedule, budgets)
+    return _adam(latent, objective, iterations, schedule, budgets)

@@ -186,8 +186,10 @@ def generate_motion(
             codes = ids[..., None]
         latent = models.tokenizer.codes_to_embedding(codes)  # (B, N, D)
     if guided and schedule.final_iterations > 0:
-        latent = optimize_latent(latent, decode_joints, loss_fn, schedule.final_iterations, schedule,
-                                 error_fn=error_fn, pad=pad)
+        joint_counts = control.mask.any(dim=1).sum(-1) if control is not None else torch.ones_like(lengths)  # (B,)
+        budgets = schedule.final_budgets(joint_counts)
+        latent = optimize_latent(latent, decode_joints, loss_fn, int(budgets.max()), schedule,
+                                 error_fn=error_fn, pad=pad, budgets=budgets)
     with torch.no_grad():
         features, joints = decode_latent(models, latent.masked_fill(pad[..., None], 0.0), lengths)
     return GeneratedMotion(features=features, joints=joints, codes=codes, lengths=lengths)
