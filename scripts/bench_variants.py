@@ -23,7 +23,7 @@ def counted(x):
     calls["n"] += 1
     return orig(x)
 models.tokenizer.decode_embedding = counted
-fast = SCHEDULES["fast"]
+fast = dataclasses.replace(SCHEDULES["fast"], iterations_per_extra_joint=0)  # 50 evaluations for any joints
 variants = {
     "fast": fast,
     "f70": dataclasses.replace(fast, final_iterations=70),
