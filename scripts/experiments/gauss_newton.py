@@ -1,26 +1,15 @@
 """Gauss-Newton / Levenberg-Marquardt with CG (jvp + vjp) on the final latent, joint-target residuals."""
-import dataclasses, sys, time
-import numpy as np, torch
-from torch.func import linearize, vjp
-from maskcontrol import bench as B, sampling
-from maskcontrol.guidance import SCHEDULES
-from maskcontrol.pipeline import MaskControlPipeline
+import dataclasses
 
-torch.set_num_threads(int(sys.argv[1]))
-case = sys.argv[2]
-pipe = MaskControlPipeline.from_pretrained()
-samples = B.data_samples(sys.argv[3], 5, seed=0)
-cases = B.parse_cases(None)
-cond, _ = B.encode_prompts(pipe, [s.text for s in samples], seed=0)
-g = torch.Generator().manual_seed(0)
-masks = {c.name: [B.case_mask(c, s.length, s.length, g) for s in samples] for c in cases}
-models = pipe.models
-calls = {"n": 0}
-orig = models.tokenizer.decode_embedding
-def counted(x):
-    calls["n"] += 1
-    return orig(x)
-models.tokenizer.decode_embedding = counted
+import torch
+from common import Experiment, usage
+from torch.func import linearize, vjp
+
+from maskcontrol import bench as B
+from maskcontrol import sampling
+from maskcontrol.guidance import SCHEDULES
+
+experiment = Experiment(usage(__doc__))
 current = {}
 real_gm = sampling.generate_motion
 
@@ -68,16 +57,5 @@ B.generate_motion = gm
 
 fast = dataclasses.replace(SCHEDULES["fast"], iterations_per_extra_joint=0)  # 50 evaluations for any joints
 variants = {"base": None, "gn4x10": make(4, 10, 1e-4), "gn5x8": make(5, 8, 1e-4), "gn3x15": make(3, 15, 1e-4), "gn6x10": make(6, 10, 1e-5)}
-real = sampling.optimize_latent
-for name in sys.argv[4].split(","):
-    sampling.optimize_latent = variants[name] or real
-    items = B._batches(samples, cond, masks[case], 1, 1, 0, torch.device("cpu"))
-    outs, per, t0 = [], [], time.perf_counter()
-    calls["n"] = 0
-    for item in items:
-        out = B._generate(models, item, fast, torch.device("cpu"))[2]
-        outs.append(out); per.append(B._errors([out], [item])["avg_err_cm"])
-    dt = (time.perf_counter() - t0) / len(items)
-    e = B._errors(outs, items)
-    print(f"{case} {name}: avg {e['avg_err_cm']:.2f} cm max {e['max_err_cm']:.1f} >20 {e['over_20cm_pct']:.1f}% "
-          f"per-sample {np.round(per, 2).tolist()} decodes/motion {calls['n']/len(items):.0f} {dt:.2f} s/motion", flush=True)
+for name in experiment.variants:
+    experiment.run(name, fast, variants[name])

@@ -1,27 +1,14 @@
 """Try reparametrisations of the final-latent L-BFGS: low-frequency subspace first, per-channel scaling."""
-import dataclasses, math, sys, time
-import numpy as np, torch
-from maskcontrol import bench as B, sampling
-from maskcontrol.guidance import SCHEDULES, _lbfgs
-from maskcontrol.pipeline import MaskControlPipeline
+import dataclasses
+import math
 
-torch.set_num_threads(int(sys.argv[1]))
-case = sys.argv[2]
-pipe = MaskControlPipeline.from_pretrained()
-samples = B.data_samples(sys.argv[3], 5, seed=0)
-cases = B.parse_cases(None)
-cond, _ = B.encode_prompts(pipe, [s.text for s in samples], seed=0)
-g = torch.Generator().manual_seed(0)
-masks = {c.name: [B.case_mask(c, s.length, s.length, g) for s in samples] for c in cases}
-models = pipe.models
-calls = {"n": 0}
-orig = models.tokenizer.decode_embedding
-def counted(x):
-    calls["n"] += 1
-    return orig(x)
-models.tokenizer.decode_embedding = counted
-codebook = models.tokenizer.codebook(0)
-scale = codebook.std(0)  # (D,)
+import torch
+from common import Experiment, usage
+
+from maskcontrol.guidance import SCHEDULES, _lbfgs
+
+experiment = Experiment(usage(__doc__))
+scale = experiment.models.tokenizer.codebook(0).std(0)  # (D,)
 
 def dct_basis(n, k):
     t = torch.arange(n, dtype=torch.float32)
@@ -64,17 +51,6 @@ variants = {
     "base100": (None, R(fast, final_iterations=100)),
     "k8e30_100": (make(8, 30, False), R(fast, final_iterations=100)),
 }
-real = sampling.optimize_latent
-for name in sys.argv[4].split(","):
-    fn, schedule = variants[name]
-    sampling.optimize_latent = fn or real
-    items = B._batches(samples, cond, masks[case], 1, 1, 0, torch.device("cpu"))
-    outs, per, t0 = [], [], time.perf_counter()
-    calls["n"] = 0
-    for item in items:
-        out = B._generate(models, item, schedule, torch.device("cpu"))[2]
-        outs.append(out); per.append(B._errors([out], [item])["avg_err_cm"])
-    dt = (time.perf_counter() - t0) / len(items)
-    e = B._errors(outs, items)
-    print(f"{case} {name}: avg {e['avg_err_cm']:.2f} cm max {e['max_err_cm']:.1f} >20 {e['over_20cm_pct']:.1f}% "
-          f"per-sample {np.round(per, 2).tolist()} decodes/motion {calls['n']/len(items):.0f} {dt:.2f} s/motion", flush=True)
+for name in experiment.variants:
+    optimize_latent, schedule = variants[name]
+    experiment.run(name, schedule, optimize_latent)

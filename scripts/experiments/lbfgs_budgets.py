@@ -1,33 +1,25 @@
-"""Fast-schedule variants on one bench case: per-sample errors, decoder passes, L-BFGS iterations."""
-import dataclasses, sys, time
-import numpy as np, torch
-from maskcontrol import bench as B
-from maskcontrol.guidance import SCHEDULES
-from maskcontrol.pipeline import MaskControlPipeline
+"""Fast-schedule variants on one bench case: L-BFGS budget and history, a logits warm start; per-sample errors,
+decoder passes and L-BFGS iterations (counted from its two triangular solves per informed step)."""
+import dataclasses
 
-torch.set_num_threads(int(sys.argv[1]))
-case = sys.argv[2]
-names = sys.argv[4].split(",")
-pipe = MaskControlPipeline.from_pretrained()
-samples = B.data_samples(sys.argv[3], 5, seed=0)
-cases = B.parse_cases(None)
-cond, _ = B.encode_prompts(pipe, [s.text for s in samples], seed=0)
-g = torch.Generator().manual_seed(0)
-masks = {c.name: [B.case_mask(c, s.length, s.length, g) for s in samples] for c in cases}
-models = pipe.models
-calls = {"n": 0, "it": 0}
-orig = models.tokenizer.decode_embedding
-def counted(x):
-    calls["n"] += 1
-    return orig(x)
-models.tokenizer.decode_embedding = counted
-orig_st = torch.linalg.solve_triangular
-def st(*a, **k):
-    calls["it"] += 0.5
-    return orig_st(*a, **k)
-torch.linalg.solve_triangular = st
-fast = dataclasses.replace(SCHEDULES["fast"], iterations_per_extra_joint=0)  # 50 evaluations for any joints
+import torch
+from common import Experiment, usage
+
+from maskcontrol.guidance import SCHEDULES
+
+experiment = Experiment(usage(__doc__))
+iterations = {"n": 0.0}
+solve = torch.linalg.solve_triangular
+
+
+def counted_solve(*args, **kwargs):
+    iterations["n"] += 0.5
+    return solve(*args, **kwargs)
+
+
+torch.linalg.solve_triangular = counted_solve
 R = dataclasses.replace
+fast = R(SCHEDULES["fast"], iterations_per_extra_joint=0)  # 50 evaluations for any number of joints
 variants = {
     "fast": fast,
     "f70": R(fast, final_iterations=70),
@@ -35,20 +27,12 @@ variants = {
     "f100h60": R(fast, final_iterations=100, lbfgs_history=60),
     "f100h15": R(fast, final_iterations=100, lbfgs_history=15),
     "f150": R(fast, final_iterations=150),
+    "late10": R(fast, step_iterations=(0,) * 9 + (10,), final_iterations=40),
+    "ls10": R(fast, lbfgs_history=10),
     "acc": SCHEDULES["accurate"],
+    "default": SCHEDULES["fast"],
 }
-for name in names:
-    schedule = variants[name]
-    items = B._batches(samples, cond, masks[case], 1, 1, 0, torch.device("cpu"))
-    outs, t0 = [], time.perf_counter()
-    calls["n"] = calls["it"] = 0
-    per = []
-    for item in items:
-        out = B._generate(models, item, schedule, torch.device("cpu"))[2]
-        outs.append(out)
-        per.append(B._errors([out], [item])["avg_err_cm"])
-    dt = (time.perf_counter() - t0) / len(items)
-    e = B._errors(outs, items)
-    print(f"{case} {name}: avg {e['avg_err_cm']:.2f} cm max {e['max_err_cm']:.1f} >20 {e['over_20cm_pct']:.1f}% "
-          f"per-sample {np.round(per, 2).tolist()} decodes/motion {calls['n']/len(items):.0f} "
-          f"lbfgs-iters/motion {calls['it']/len(items):.0f} {dt:.2f} s/motion", flush=True)
+for name in experiment.variants:
+    iterations["n"] = 0.0
+    experiment.run(name, variants[name],
+                   extra=lambda: f" lbfgs-iters/motion {iterations['n'] / len(experiment.samples):.0f}")
