@@ -235,10 +235,11 @@ def test_per_sample_budgets_stop_each_sample_at_its_own_count(tiny_pipeline, rea
     assert torch.allclose(budgeted[1], full[1], atol=1e-5)
 
 
-def test_fast_budget_grows_with_the_controlled_joints():
-    fast = guidance.SCHEDULES["fast"]
-    budgets = fast.final_budgets(torch.tensor([0, 1, 2, 6]))
+def test_budget_grows_with_the_controlled_joints():
+    schedule = OptimizationSchedule(final_iterations=50, iterations_per_extra_joint=10)
+    budgets = schedule.final_budgets(torch.tensor([0, 1, 2, 6]))
     assert budgets.tolist() == [50, 50, 60, 100]
+    assert guidance.SCHEDULES["fast"].final_budgets(torch.tensor([1, 6])).tolist() == [50, 50]
     assert guidance.SCHEDULES["paper"].final_budgets(torch.tensor([1, 6])).tolist() == [600, 600]
     with pytest.raises(ValueError):
         OptimizationSchedule(iterations_per_extra_joint=-1)

@@ -46,7 +46,7 @@ def test_quantizer_output_equals_embedding_of_codes_in_eval():
     x = smooth_batch()
     tok(x)  # initialises the codebooks from this batch
     tok.eval()
-    z = tok._encode_latent(x)
+    z = tok.encode_latent(x)
     out = tok.quantizer(z)
     codes = tok.encode(x)
     assert torch.equal(out.codes, codes)

@@ -5,7 +5,7 @@ import math
 import torch
 from common import Experiment, usage
 
-from maskcontrol.guidance import SCHEDULES, _lbfgs
+from maskcontrol.guidance import SCHEDULES, minimize_lbfgs
 
 experiment = Experiment(usage(__doc__))
 scale = experiment.models.tokenizer.codebook(0).std(0)  # (D,)
@@ -30,12 +30,12 @@ def make(k, e1, scaled):
         x0 = latent
         if k:
             basis = dct_basis(latent.shape[1], k)
-            c = _lbfgs(torch.zeros(latent.shape[0], k, latent.shape[2]), objective_of(lambda c: x0 + torch.einsum("nk,bkd->bnd", basis, c) * s), e1, schedule)
+            c = minimize_lbfgs(torch.zeros(latent.shape[0], k, latent.shape[2]), objective_of(lambda c: x0 + torch.einsum("nk,bkd->bnd", basis, c) * s), e1, schedule)
             x0 = x0 + torch.einsum("nk,bkd->bnd", basis, c) * s
             rest = iterations - e1
         else:
             rest = iterations
-        u = _lbfgs(torch.zeros_like(x0), objective_of(lambda u: x0 + u * s), rest, schedule)
+        u = minimize_lbfgs(torch.zeros_like(x0), objective_of(lambda u: x0 + u * s), rest, schedule)
         return (x0 + u * s).detach()
     return opt
 

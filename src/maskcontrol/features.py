@@ -135,24 +135,40 @@ def joints_to_features(
     return features.numpy().astype(np.float32), positions.numpy()
 
 
+def _root_yaw(features: Tensor) -> Tensor:
+    """Half yaw angles (..., T): the running sum of the root angular velocities of the previous frames."""
+    angular = features[..., ROOT_ROT_VEL.start]  # (..., T)
+    return torch.cumsum(torch.cat([torch.zeros_like(angular[..., :1]), angular[..., :-1]], dim=-1), dim=-1)
+
+
+def _unturn(cos: Tensor, sin: Tensor, x: Tensor, z: Tensor) -> tuple[Tensor, Tensor]:
+    """x, z rotated by qinv of the yaw quaternion [cos h, 0, sin h, 0], given cos 2h and sin 2h (a turn by -2h
+    about Y; the same as `qrot(qinv(q), v)` in a few elementwise products instead of two cross products)."""
+    return cos * x - sin * z, sin * x + cos * z
+
+
+def _root_path(features: Tensor, half_angle: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """cos 2h, sin 2h (..., T) and root positions (..., T, 3) for half yaw angles (..., T)."""
+    cos, sin = torch.cos(2 * half_angle), torch.sin(2 * half_angle)
+    velocity_xz = features[..., :-1, ROOT_LIN_VEL]  # (..., T-1, 2)
+    zero = torch.zeros_like(velocity_xz[..., :1, 0])
+    vx = torch.cat([zero, velocity_xz[..., 0]], dim=-1)  # (..., T): frame t moves by the velocity of t-1
+    vz = torch.cat([zero, velocity_xz[..., 1]], dim=-1)
+    world_x, world_z = _unturn(cos, sin, vx, vz)
+    root_pos = torch.stack([world_x.cumsum(-1), features[..., ROOT_HEIGHT.start], world_z.cumsum(-1)], dim=-1)
+    return cos, sin, root_pos
+
+
 def recover_root(features: Tensor) -> tuple[Tensor, Tensor]:
     """Root rotation quaternions (..., T, 4) and root positions (..., T, 3) from features (..., T, 263).
 
     The yaw is the running sum of the angular velocities of the previous frames; positions integrate the local
     velocities of the previous frames rotated back to the world; the height is read directly. Differentiable.
     """
-    angular = features[..., ROOT_ROT_VEL.start]  # (..., T)
-    half_angle = torch.cumsum(torch.cat([torch.zeros_like(angular[..., :1]), angular[..., :-1]], dim=-1), dim=-1)
+    half_angle = _root_yaw(features)
     zeros = torch.zeros_like(half_angle)
     root_quat = torch.stack([half_angle.cos(), zeros, half_angle.sin(), zeros], dim=-1)  # (..., T, 4)
-
-    velocity_xz = features[..., :-1, ROOT_LIN_VEL]  # (..., T-1, 2)
-    velocity = torch.stack([velocity_xz[..., 0], torch.zeros_like(velocity_xz[..., 0]), velocity_xz[..., 1]], -1)
-    velocity = torch.cat([torch.zeros_like(velocity[..., :1, :]), velocity], dim=-2)  # (..., T, 3)
-    world_velocity = qrot(qinv(root_quat), velocity)
-    root_pos = torch.cumsum(world_velocity, dim=-2)
-    root_pos = torch.stack([root_pos[..., 0], features[..., ROOT_HEIGHT.start], root_pos[..., 2]], dim=-1)
-    return root_quat, root_pos
+    return root_quat, _root_path(features, half_angle)[2]
 
 
 def _mask_padding(joints: Tensor, lengths: Tensor | list[int] | None) -> Tensor:
@@ -174,14 +190,26 @@ def features_to_joints(features: Tensor | np.ndarray, lengths: Tensor | list[int
         features = torch.as_tensor(features)
     if features.shape[-1] != FEATURE_DIM:
         raise InputError(f"features must have {FEATURE_DIM} values per frame, got shape {tuple(features.shape)}")
-    root_quat, root_pos = recover_root(features)
+    cos, sin, root_pos = _root_path(features, _root_yaw(features))  # (..., T), (..., T), (..., T, 3)
     ric = features[..., RIC].reshape(features.shape[:-1] + (sk.NUM_JOINTS - 1, 3))  # (..., T, 21, 3)
-    inverse = qinv(root_quat)[..., None, :].expand(ric.shape[:-1] + (4,))
-    body = qrot(inverse, ric)
-    offset_xz = torch.stack([root_pos[..., 0], torch.zeros_like(root_pos[..., 0]), root_pos[..., 2]], dim=-1)
-    body = body + offset_xz[..., None, :]
-    joints = torch.cat([root_pos[..., None, :], body], dim=-2)
+    x, z = _unturn(cos[..., None], sin[..., None], ric[..., 0], ric[..., 2])  # (..., T, 21) each
+    body = torch.stack([x + root_pos[..., None, 0], ric[..., 1], z + root_pos[..., None, 2]], dim=-1)
+    joints = torch.cat([root_pos[..., None, :], body], dim=-2)  # (..., T, 22, 3)
     return _mask_padding(joints, lengths)
+
+
+def with_consistent_velocities(features: Tensor) -> Tensor:
+    """Features (..., T, 263) whose local-velocity channels are recomputed from the joints they give (frame t:
+    joints t -> t+1 in the root's facing frame at t; the last frame keeps its own), e.g. after an edit of the
+    channels the kinematics read (root and ric)."""
+    cos, sin, _ = _root_path(features, _root_yaw(features))
+    joints = features_to_joints(features)  # (..., T, 22, 3)
+    step = joints[..., 1:, :, :] - joints[..., :-1, :, :]  # (..., T-1, 22, 3)
+    # Into the facing frame: the inverse of `_unturn`, i.e. the turn by +2h.
+    x, z = _unturn(cos[..., :-1, None], -sin[..., :-1, None], step[..., 0], step[..., 2])
+    local = torch.stack([x, step[..., 1], z], dim=-1).flatten(-2)  # (..., T-1, 66)
+    edited = torch.cat([features[..., :-1, :LOCAL_VEL.start], local, features[..., :-1, LOCAL_VEL.stop:]], dim=-1)
+    return torch.cat([edited, features[..., -1:, :]], dim=-2)  # (..., T, 263)
 
 
 def features_to_joints_fk(features: Tensor | np.ndarray, lengths: Tensor | list[int] | None = None) -> Tensor:

@@ -53,11 +53,21 @@ class OptimizationSchedule(_Config):
     # passes, the same cost unit as an Adam iteration).
     final_optimizer: str = "adam"
     lbfgs_history: int = 10  # curvature pairs kept per sample by L-BFGS
+    # Kinematics-only L-BFGS evaluations of a feature-space edit whose encoding starts the final latent
+    # (`warm_start.py`; 0: start from the sampled tokens), and the width in frames of its smooth bumps.
+    warm_start_evaluations: int = 0
+    warm_start_width: float = 3.0
+    # Final-latent loss on joint targets: plain residuals, or residuals differenced along each joint's
+    # controlled frames plus `absolute_weight` x the plain ones (`sampling.differenced_target_loss`): the same
+    # solutions, better conditioned (a position integrates every earlier root velocity).
+    differenced_residuals: bool = False
+    absolute_weight: float = 0.03
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "step_iterations", tuple(int(i) for i in self.step_iterations))
         object.__setattr__(self, "betas", tuple(self.betas))
-        counts = (*self.step_iterations, self.final_iterations, self.iterations_per_extra_joint)
+        counts = (*self.step_iterations, self.final_iterations, self.iterations_per_extra_joint,
+                  self.warm_start_evaluations)
         if any(i < 0 for i in counts):
             raise ValueError("iterations must be non-negative")
         if self.lr <= 0 or self.temperature <= 0:
@@ -69,6 +79,8 @@ class OptimizationSchedule(_Config):
                              f"got {self.final_optimizer!r}")
         if self.lbfgs_history < 1:
             raise ValueError("lbfgs_history must be >= 1")
+        if self.warm_start_width <= 0 or self.absolute_weight < 0:
+            raise ValueError("warm_start_width must be positive and absolute_weight non-negative")
 
     def iterations_at(self, step: int) -> int:
         if not self.step_iterations:
@@ -85,17 +97,19 @@ SCHEDULES: dict[str, OptimizationSchedule] = {
     # The authors' setting: 10 steps x 100 iterations + 600 on the latent (~1600 decoder passes per motion).
     "paper": OptimizationSchedule(),
     # Our default: no per-step logits optimisation; the final latent by batched L-BFGS, at most 50 decoder
-    # passes for one controlled joint (32x fewer than "paper") and 10 more per further joint (100 for six),
-    # each sample stopping once every target is within 1 cm. Measured with `maskcontrol bench` (BENCHMARKS.md):
-    # average control error lower than or equal to "paper"'s on every case.
+    # passes (32x fewer than "paper"), each sample stopping once every target is within 1 cm, on differenced
+    # residuals, from a feature-space warm start (80 kinematics-only evaluations, about 1/6 of a decoder pass
+    # each). Measured with `maskcontrol bench` (BENCHMARKS.md): average control error lower than "paper"'s on
+    # every case.
     "fast": OptimizationSchedule(
-        step_iterations=(0,), final_iterations=50, iterations_per_extra_joint=10, final_optimizer="lbfgs",
-        lbfgs_history=30, tolerance=0.01,
+        step_iterations=(0,), final_iterations=50, final_optimizer="lbfgs", lbfgs_history=30, tolerance=0.01,
+        warm_start_evaluations=80, differenced_residuals=True,
     ),
     # Like "fast" with a 6x larger L-BFGS budget: for dense or many-joint control where 50 passes run out before
     # every target is within 1 cm (sparse control stops as early as with "fast").
     "accurate": OptimizationSchedule(
-        step_iterations=(0,), final_iterations=300, final_optimizer="lbfgs", lbfgs_history=30, tolerance=0.01
+        step_iterations=(0,), final_iterations=300, final_optimizer="lbfgs", lbfgs_history=30, tolerance=0.01,
+        warm_start_evaluations=80, differenced_residuals=True,
     ),
     # Control branch only (the ablation "without logits optimization").
     "none": OptimizationSchedule(step_iterations=(0,), final_iterations=0),
@@ -183,7 +197,7 @@ def _adam(
     return variable.detach()
 
 
-def _lbfgs(
+def minimize_lbfgs(
     variable: Tensor,
     objective: Callable[[Tensor], tuple[Tensor, Tensor | None]],
     evaluations: int,
@@ -383,5 +397,5 @@ def optimize_latent(
         return loss_fn(joints), errors
 
     if schedule.final_optimizer == "lbfgs":
-        return _lbfgs(latent, objective, iterations, schedule, budgets)
+        return minimize_lbfgs(latent, objective, iterations, schedule, budgets)
     return _adam(latent, objective, iterations, schedule, budgets)

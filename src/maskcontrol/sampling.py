@@ -5,7 +5,8 @@ generate_motion
      the control branch when one is given (the Logits Regularizer) and with a per-step hook that runs
      Logits Optimization and refreshes the control signal from the optimised logits;
   2. residual layers (`transformer.generate_residual`);
-  3. optimisation of the final continuous latent, then decoding to features and joints.
+  3. optimisation of the final continuous latent (from a feature-space warm start, `warm_start.py`, when the
+     schedule asks), then decoding to features and joints.
 """
 
 from __future__ import annotations
@@ -20,9 +21,22 @@ from . import skeleton as sk
 from .config import _Config
 from .control_branch import ControlBranch, ControlledTransformer, control_input
 from .features import Normalizer, features_to_joints
-from .guidance import OptimizationSchedule, des_embedding, optimize_latent, optimize_logits, schedule_from_name
+from .guidance import (
+    OptimizationSchedule,
+    des_embedding,
+    optimize_latent,
+    optimize_logits,
+    schedule_from_name,
+)
 from .tokenizer import MotionTokenizer
-from .transformer import MaskedTransformer, ResidualTransformer, generate_base, generate_residual, lengths_to_valid
+from .transformer import (
+    MaskedTransformer,
+    ResidualTransformer,
+    generate_base,
+    generate_residual,
+    lengths_to_valid,
+)
+from .warm_start import warm_start_latent
 
 Objective = Callable[[Tensor, Tensor], Tensor]  # (joints (B, T, 22, 3), lengths (B,)) -> per-sample loss (B,)
 
@@ -80,6 +94,27 @@ def joint_target_loss(joints: Tensor, control: ControlTensors) -> Tensor:
     """Per-sample weighted masked MSE (B,): sum w (pred - target)^2 / (3 sum w) (the authors' `get_loss`)."""
     w = (control.weights * control.mask.to(control.weights.dtype))[..., None]  # (B, T, 22, 1)
     squared = ((joints - control.targets) ** 2 * w).sum(dim=(1, 2, 3))
+    return squared / (3 * w.sum(dim=(1, 2, 3))).clamp_min(1e-8)
+
+
+def differenced_target_loss(joints: Tensor, control: ControlTensors, absolute_weight: float = 0.03) -> Tensor:
+    """Per-sample loss (B,) on joint targets whose residuals are differenced along each joint's controlled frames.
+
+    With r(t) = pred - target at a joint's controlled frames t_1 < t_2 < ..., the terms are r(t_1) and
+    r(t_k) - r(t_{k-1}), plus `absolute_weight` x every r(t): zero exactly where `joint_target_loss` is, but a
+    difference only depends on the frames between its two targets, while a position integrates the root
+    velocities of every earlier frame, so the least-squares problem is much better conditioned. Weighted and
+    normalised as `joint_target_loss`.
+    """
+    mask = control.mask  # (B, T, 22)
+    w = (control.weights * mask.to(control.weights.dtype))[..., None]  # (B, T, 22, 1)
+    residual = joints - control.targets  # (B, T, 22, 3)
+    frames = torch.arange(mask.shape[1], device=mask.device)[None, :, None].expand_as(mask)
+    last = torch.where(mask, frames, torch.full_like(frames, -1)).cummax(dim=1).values  # latest controlled <= t
+    previous = torch.cat([torch.full_like(last[:, :1], -1), last[:, :-1]], dim=1)  # latest controlled < t
+    earlier = torch.gather(residual, 1, previous.clamp_min(0)[..., None].expand_as(residual))
+    difference = residual - earlier * (previous >= 0)[..., None].to(residual.dtype)
+    squared = ((difference ** 2 + absolute_weight * residual ** 2) * w).sum(dim=(1, 2, 3))
     return squared / (3 * w.sum(dim=(1, 2, 3))).clamp_min(1e-8)
 
 
@@ -141,6 +176,12 @@ def generate_motion(
             total = total + objective(joints, lengths)
         return total
 
+    def final_loss_fn(joints: Tensor) -> Tensor:  # the final latent's loss (and its warm start's)
+        if control is None or not schedule.differenced_residuals:
+            return loss_fn(joints)
+        total = differenced_target_loss(joints, control, schedule.absolute_weight)
+        return total + objective(joints, lengths) if objective is not None else total
+
     error_fn = (lambda joints: max_target_error(joints, control)) if control is not None and objective is None else None
     guided = control is not None or objective is not None
     codebook = models.tokenizer.codebook(0)  # (K, D)
@@ -188,7 +229,10 @@ def generate_motion(
     if guided and schedule.final_iterations > 0:
         joint_counts = control.mask.any(dim=1).sum(-1) if control is not None else torch.ones_like(lengths)  # (B,)
         budgets = schedule.final_budgets(joint_counts)
-        latent = optimize_latent(latent, decode_joints, loss_fn, int(budgets.max()), schedule,
+        if control is not None and schedule.warm_start_evaluations > 0:
+            latent = warm_start_latent(models.tokenizer, models.normalizer, latent, lengths, final_loss_fn,
+                                       schedule, pad=pad, error_fn=error_fn)
+        latent = optimize_latent(latent, decode_joints, final_loss_fn, int(budgets.max()), schedule,
                                  error_fn=error_fn, pad=pad, budgets=budgets)
     with torch.no_grad():
         features, joints = decode_latent(models, latent.masked_fill(pad[..., None], 0.0), lengths)

@@ -338,7 +338,8 @@ class MotionTokenizer(nn.Module):
     def num_codes(self) -> int:
         return self.config.num_codes
 
-    def _encode_latent(self, features: Tensor) -> Tensor:
+    def encode_latent(self, features: Tensor) -> Tensor:
+        """The encoder's continuous latent (B, T/4, D) of normalised features (B, T, F), before quantization."""
         step = self.config.frames_per_token
         if features.dim() != 3 or features.shape[-1] != self.config.feature_dim or features.shape[1] % step:
             raise ValueError(
@@ -349,7 +350,7 @@ class MotionTokenizer(nn.Module):
 
     def forward(self, features: Tensor) -> TokenizerOutput:
         """Training pass: encode, quantize (EMA updates in training mode), decode."""
-        q = self.quantizer(self._encode_latent(features))
+        q = self.quantizer(self.encode_latent(features))
         return TokenizerOutput(
             reconstruction=self.decode_embedding(q.quantized),
             commit_loss=q.commit_loss,
@@ -362,7 +363,7 @@ class MotionTokenizer(nn.Module):
 
         Dropout follows the module's mode: call `.eval()` for deterministic codes.
         """
-        return self.quantizer.quantize(self._encode_latent(features))
+        return self.quantizer.quantize(self.encode_latent(features))
 
     def codebook(self, q: int) -> Tensor:
         """The (K, D) codebook of quantizer layer q (a buffer, no gradient)."""
