@@ -1,5 +1,4 @@
 """The fast schedule's conditioning pieces: differenced residuals and the feature-space warm start."""
-import dataclasses
 
 import numpy as np
 import torch
@@ -11,9 +10,8 @@ from maskcontrol.sampling import (
     ControlTensors,
     differenced_target_loss,
     joint_target_loss,
-    max_target_error,
 )
-from maskcontrol.warm_start import EDITABLE_CHANNELS, edit_features, warm_start_latent
+from maskcontrol.warm_start import EDITABLE_CHANNELS, solve_edit, warm_start_latent
 
 
 def _control(frames, joints, targets, batch=1):
@@ -60,24 +58,29 @@ def test_consistent_velocities_restore_the_datasets_velocity_channels(real_joint
     assert torch.equal(restored[-1], scrambled[-1])  # the last frame has no next frame to difference
 
 
-def test_feature_edit_brings_reachable_targets_within_a_centimetre(real_features):
-    features = torch.as_tensor(real_features[:48], dtype=torch.float32)[None]  # (1, 48, 263)
-    joints = F.features_to_joints(features)
-    ramp = torch.linspace(0.0, 0.4, 48)[:, None]  # the walk drifts 40 cm to the side, the wrists rise 20 cm
+def test_exact_edit_meets_reachable_targets_to_a_tenth_of_a_millimetre(real_features):
+    """Batch of two with other joints and frames each: the linear solve is exact up to the tiny ridge."""
+    features = torch.as_tensor(np.stack([real_features[:48], real_features[40:88]]), dtype=torch.float32)
+    joints = F.features_to_joints(features)  # (2, 48, 22, 3)
+    ramp = torch.linspace(0.0, 0.4, 48)[:, None]
     targets = joints.clone()
-    targets[0, :, :, 0] += ramp
-    targets[0, :, [sk.LEFT_WRIST, sk.RIGHT_WRIST], 1] += 0.5 * ramp
-    control = _control(list(range(2, 48, 5)), [sk.PELVIS, sk.LEFT_WRIST, sk.RIGHT_WRIST], targets)
-    schedule = OptimizationSchedule(final_optimizer="lbfgs", lbfgs_history=30, warm_start_evaluations=150,
-                                    tolerance=0.01)
-    before = float(max_target_error(joints, control))
-    edited = edit_features(features, lambda j: differenced_target_loss(j, control), torch.tensor([48]), schedule,
-                           centres=12, error_fn=lambda j: max_target_error(j, control))
-    after = float(max_target_error(F.features_to_joints(edited), control))
-    assert before > 0.35 and after < 0.012
+    targets[0, :, :, 0] += ramp  # sample 0 drifts sideways, sample 1 walks 30 cm further, lifts a hand
+    targets[1, :, :, 2] += 0.75 * ramp
+    targets[1, :, sk.RIGHT_WRIST, 1] += 0.3 * torch.sin(torch.linspace(0, 3.1, 48))
+    weights = torch.zeros(2, 48, 22)
+    weights[0, 2::5, [sk.PELVIS, sk.LEFT_WRIST, sk.RIGHT_FOOT]] = 1.0
+    weights[1, 1::6, sk.PELVIS] = 1.0
+    weights[1, 3::7, sk.RIGHT_WRIST] = 2.0
+    edited = solve_edit(features, targets, weights, centres=12, width=3.0, ridge=1e-8)
+    reached = F.features_to_joints(edited)
+    controlled = weights > 0
+    error = (reached - targets).norm(dim=-1)[controlled]
+    assert float((joints - targets).norm(dim=-1)[controlled].max()) > 0.25 and float(error.max()) < 1e-4
     untouched = torch.ones(F.FEATURE_DIM, dtype=torch.bool)
     untouched[EDITABLE_CHANNELS] = False
-    assert torch.equal(edited[..., untouched], features[..., untouched])  # yaw, rotations, velocities, contacts
+    assert torch.equal(edited[..., untouched], features[..., untouched])
+    same = solve_edit(features, joints, weights, centres=12, width=3.0, ridge=1e-8)  # targets already met
+    assert torch.allclose(same, features, atol=1e-6)
 
 
 def test_warm_start_of_a_motion_on_its_own_targets_is_its_encoding(tiny_pipeline):
@@ -86,13 +89,11 @@ def test_warm_start_of_a_motion_on_its_own_targets_is_its_encoding(tiny_pipeline
     latent = torch.randn(2, 12, models.tokenizer.config.code_dim, generator=g)
     pad = torch.zeros(2, 12, dtype=torch.bool)
     pad[1, 9:] = True
-    lengths = torch.tensor([48, 36])
     with torch.no_grad():
         decoded = models.normalizer.denormalize(models.tokenizer.decode_embedding(latent))
     control = _control(list(range(0, 36, 4)), [sk.PELVIS], F.features_to_joints(decoded), batch=2)
-    schedule = dataclasses.replace(SCHEDULES["fast"], tolerance=0.0)
-    start = warm_start_latent(models.tokenizer, models.normalizer, latent, lengths,
-                              lambda j: differenced_target_loss(j, control), schedule, pad=pad)
+    start = warm_start_latent(models.tokenizer, models.normalizer, latent, SCHEDULES["fast"],
+                              targets=control.targets, weights=control.mask.float(), pad=pad)
     with torch.no_grad():
         expected = models.tokenizer.encode_latent(models.normalizer.normalize(F.with_consistent_velocities(decoded)))
     assert start.shape == latent.shape
@@ -102,12 +103,12 @@ def test_warm_start_of_a_motion_on_its_own_targets_is_its_encoding(tiny_pipeline
 
 
 def test_schedule_validates_the_new_fields():
-    for bad in ({"warm_start_evaluations": -1}, {"warm_start_width": 0.0}, {"absolute_weight": -0.1}):
+    for bad in ({"warm_start_ridge": 0.0}, {"warm_start_width": 0.0}, {"absolute_weight": -0.1}):
         try:
             OptimizationSchedule(**bad)
         except ValueError:
             continue
         raise AssertionError(f"{bad} accepted")
     fast = SCHEDULES["fast"]
-    assert fast.warm_start_evaluations > 0 and fast.differenced_residuals
-    assert not SCHEDULES["paper"].differenced_residuals and SCHEDULES["paper"].warm_start_evaluations == 0
+    assert fast.warm_start and fast.differenced_residuals
+    assert not SCHEDULES["paper"].differenced_residuals and not SCHEDULES["paper"].warm_start

@@ -52,22 +52,6 @@ class Experiment:
               f"decodes/motion {self.decodes / len(items):.0f}{extra()} {seconds:.2f} s/motion", flush=True)
 
 
-def differenced_loss(alpha: float):
-    def loss(joints, control):
-        mask = control.mask  # (B, T, J)
-        w = (control.weights * mask.to(control.weights.dtype))[..., None]  # (B, T, J, 1)
-        r = joints - control.targets  # (B, T, J, 3)
-        frames = torch.arange(mask.shape[1], device=mask.device)[None, :, None].expand_as(mask)
-        last = torch.where(mask, frames, torch.full_like(frames, -1)).cummax(dim=1).values  # (B, T, J)
-        previous = torch.cat([torch.full_like(last[:, :1], -1), last[:, :-1]], dim=1)  # last controlled < t
-        r_previous = torch.gather(r, 1, previous.clamp_min(0)[..., None].expand_as(r))
-        r_previous = r_previous * (previous >= 0)[..., None].to(r.dtype)
-        d = r - r_previous
-        total = (d ** 2 * w).sum(dim=(1, 2, 3)) + alpha * (r ** 2 * w).sum(dim=(1, 2, 3))
-        return total / (3 * w.sum(dim=(1, 2, 3))).clamp_min(1e-8)
-    return loss
-
-
 def usage(doc: str) -> list[str]:
     if len(sys.argv) != 5:
         raise SystemExit(f"{doc}\nusage: python {sys.argv[0]} THREADS CASE DATA_DIR VARIANT[,VARIANT...]")

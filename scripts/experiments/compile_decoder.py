@@ -1,7 +1,12 @@
 """Decoder + kinematics forward/backward at batch B (argv[1]): eager against torch.compile."""
-import time, sys, torch
+import sys
+import time
+
+import torch
+
 from maskcontrol.pipeline import MaskControlPipeline
 from maskcontrol.sampling import decode_latent
+
 torch.set_num_threads(2)
 pipe = MaskControlPipeline.from_pretrained()
 m = pipe.models

@@ -1,5 +1,9 @@
 """Dilated and 1x1 convolutions: PyTorch kernels against the same maths as matrix products (fwd+bwd)."""
-import time, torch, torch.nn.functional as F
+import time
+
+import torch
+import torch.nn.functional as F
+
 torch.set_num_threads(2)
 def manual(x, w, b, d):
     T = x.shape[-1]

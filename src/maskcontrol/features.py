@@ -159,6 +159,13 @@ def _root_path(features: Tensor, half_angle: Tensor) -> tuple[Tensor, Tensor, Te
     return cos, sin, root_pos
 
 
+def facing_turn(features: Tensor) -> tuple[Tensor, Tensor]:
+    """cos and sin (..., T) of the turn that takes a frame's facing-frame x, z to the world's: world x = cos x -
+    sin z, world z = sin x + cos z (for ric offsets and, one frame later, root velocities)."""
+    half_angle = _root_yaw(features)
+    return torch.cos(2 * half_angle), torch.sin(2 * half_angle)
+
+
 def recover_root(features: Tensor) -> tuple[Tensor, Tensor]:
     """Root rotation quaternions (..., T, 4) and root positions (..., T, 3) from features (..., T, 263).
 

@@ -53,10 +53,11 @@ class OptimizationSchedule(_Config):
     # passes, the same cost unit as an Adam iteration).
     final_optimizer: str = "adam"
     lbfgs_history: int = 10  # curvature pairs kept per sample by L-BFGS
-    # Kinematics-only L-BFGS evaluations of a feature-space edit whose encoding starts the final latent
-    # (`warm_start.py`; 0: start from the sampled tokens), and the width in frames of its smooth bumps.
-    warm_start_evaluations: int = 0
+    # Start the final latent from an exact feature-space edit toward the joint targets, encoded by the tokenizer
+    # (`warm_start.py`), instead of from the sampled tokens; the edit's bump width in frames and ridge penalty.
+    warm_start: bool = False
     warm_start_width: float = 3.0
+    warm_start_ridge: float = 1e-2
     # Final-latent loss on joint targets: plain residuals, or residuals differenced along each joint's
     # controlled frames plus `absolute_weight` x the plain ones (`sampling.differenced_target_loss`): the same
     # solutions, better conditioned (a position integrates every earlier root velocity).
@@ -66,8 +67,7 @@ class OptimizationSchedule(_Config):
     def __post_init__(self) -> None:
         object.__setattr__(self, "step_iterations", tuple(int(i) for i in self.step_iterations))
         object.__setattr__(self, "betas", tuple(self.betas))
-        counts = (*self.step_iterations, self.final_iterations, self.iterations_per_extra_joint,
-                  self.warm_start_evaluations)
+        counts = (*self.step_iterations, self.final_iterations, self.iterations_per_extra_joint)
         if any(i < 0 for i in counts):
             raise ValueError("iterations must be non-negative")
         if self.lr <= 0 or self.temperature <= 0:
@@ -79,8 +79,8 @@ class OptimizationSchedule(_Config):
                              f"got {self.final_optimizer!r}")
         if self.lbfgs_history < 1:
             raise ValueError("lbfgs_history must be >= 1")
-        if self.warm_start_width <= 0 or self.absolute_weight < 0:
-            raise ValueError("warm_start_width must be positive and absolute_weight non-negative")
+        if self.warm_start_width <= 0 or self.warm_start_ridge <= 0 or self.absolute_weight < 0:
+            raise ValueError("warm_start_width and warm_start_ridge must be positive, absolute_weight >= 0")
 
     def iterations_at(self, step: int) -> int:
         if not self.step_iterations:
@@ -98,18 +98,17 @@ SCHEDULES: dict[str, OptimizationSchedule] = {
     "paper": OptimizationSchedule(),
     # Our default: no per-step logits optimisation; the final latent by batched L-BFGS, at most 50 decoder
     # passes (32x fewer than "paper"), each sample stopping once every target is within 1 cm, on differenced
-    # residuals, from a feature-space warm start (80 kinematics-only evaluations, about 1/6 of a decoder pass
-    # each). Measured with `maskcontrol bench` (BENCHMARKS.md): average control error lower than "paper"'s on
+    # residuals, from a feature-space warm start (an exact linear solve, no decoder). Measured with `maskcontrol bench` (BENCHMARKS.md): average control error lower than "paper"'s on
     # every case.
     "fast": OptimizationSchedule(
         step_iterations=(0,), final_iterations=50, final_optimizer="lbfgs", lbfgs_history=30, tolerance=0.01,
-        warm_start_evaluations=80, differenced_residuals=True,
+        warm_start=True, differenced_residuals=True,
     ),
     # Like "fast" with a 6x larger L-BFGS budget: for dense or many-joint control where 50 passes run out before
     # every target is within 1 cm (sparse control stops as early as with "fast").
     "accurate": OptimizationSchedule(
         step_iterations=(0,), final_iterations=300, final_optimizer="lbfgs", lbfgs_history=30, tolerance=0.01,
-        warm_start_evaluations=80, differenced_residuals=True,
+        warm_start=True, differenced_residuals=True,
     ),
     # Control branch only (the ablation "without logits optimization").
     "none": OptimizationSchedule(step_iterations=(0,), final_iterations=0),

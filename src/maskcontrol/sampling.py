@@ -176,7 +176,7 @@ def generate_motion(
             total = total + objective(joints, lengths)
         return total
 
-    def final_loss_fn(joints: Tensor) -> Tensor:  # the final latent's loss (and its warm start's)
+    def final_loss_fn(joints: Tensor) -> Tensor:  # the final latent's loss
         if control is None or not schedule.differenced_residuals:
             return loss_fn(joints)
         total = differenced_target_loss(joints, control, schedule.absolute_weight)
@@ -229,9 +229,10 @@ def generate_motion(
     if guided and schedule.final_iterations > 0:
         joint_counts = control.mask.any(dim=1).sum(-1) if control is not None else torch.ones_like(lengths)  # (B,)
         budgets = schedule.final_budgets(joint_counts)
-        if control is not None and schedule.warm_start_evaluations > 0:
-            latent = warm_start_latent(models.tokenizer, models.normalizer, latent, lengths, final_loss_fn,
-                                       schedule, pad=pad, error_fn=error_fn)
+        if control is not None and schedule.warm_start:
+            latent = warm_start_latent(
+                models.tokenizer, models.normalizer, latent, schedule, targets=control.targets,
+                weights=control.weights * control.mask.to(control.weights.dtype), pad=pad)
         latent = optimize_latent(latent, decode_joints, final_loss_fn, int(budgets.max()), schedule,
                                  error_fn=error_fn, pad=pad, budgets=budgets)
     with torch.no_grad():
