@@ -239,7 +239,7 @@ def test_budget_grows_with_the_controlled_joints():
     schedule = OptimizationSchedule(final_iterations=50, iterations_per_extra_joint=10)
     budgets = schedule.final_budgets(torch.tensor([0, 1, 2, 6]))
     assert budgets.tolist() == [50, 50, 60, 100]
-    assert guidance.SCHEDULES["fast"].final_budgets(torch.tensor([1, 6])).tolist() == [50, 50]
+    assert guidance.SCHEDULES["fast"].final_budgets(torch.tensor([1, 6])).tolist() == [40, 40]
     assert guidance.SCHEDULES["paper"].final_budgets(torch.tensor([1, 6])).tolist() == [600, 600]
     with pytest.raises(ValueError):
         OptimizationSchedule(iterations_per_extra_joint=-1)

@@ -5,7 +5,7 @@ DES turns logits (B, N, K) over the base codebook into an expected code embeddin
 so a loss on joints decoded from e (decoder -> de-normalise -> recover_from_ric) has a gradient with respect to
 the logits. Logits Optimization runs Adam on the logits of each unmasking step, and at the end on the continuous
 latent (the sum of all quantizer layers' embeddings) directly: with AdamW as the authors do, or with a batched
-L-BFGS (`final_optimizer="lbfgs"`, our default "fast" schedule), which reaches a lower error in ~50 decoder
+L-BFGS (`final_optimizer="lbfgs"`, our default "fast" schedule), which reaches a lower error in ~40 decoder
 passes than AdamW in 600 (the objective is a deterministic, smooth least-squares problem). Everything here is a
 pure function of tensors and callables; no model state.
 """
@@ -96,15 +96,15 @@ class OptimizationSchedule(_Config):
 SCHEDULES: dict[str, OptimizationSchedule] = {
     # The authors' setting: 10 steps x 100 iterations + 600 on the latent (~1600 decoder passes per motion).
     "paper": OptimizationSchedule(),
-    # Our default: no per-step logits optimisation; the final latent by batched L-BFGS, at most 50 decoder
-    # passes (32x fewer than "paper"), each sample stopping once every target is within 1 cm, on differenced
-    # residuals, from a feature-space warm start (an exact linear solve, no decoder). Measured with `maskcontrol bench` (BENCHMARKS.md): average control error lower than "paper"'s on
-    # every case.
+    # Our default: no per-step logits optimisation; the final latent by batched L-BFGS, at most 40 decoder
+    # passes (40x fewer than "paper"), each sample stopping once every target is within 1 cm, on differenced
+    # residuals, from a feature-space warm start (an exact linear solve, no decoder). Measured with
+    # `maskcontrol bench` (BENCHMARKS.md): average control error lower than "paper"'s on every case.
     "fast": OptimizationSchedule(
-        step_iterations=(0,), final_iterations=50, final_optimizer="lbfgs", lbfgs_history=30, tolerance=0.01,
+        step_iterations=(0,), final_iterations=40, final_optimizer="lbfgs", lbfgs_history=30, tolerance=0.01,
         warm_start=True, differenced_residuals=True,
     ),
-    # Like "fast" with a 6x larger L-BFGS budget: for dense or many-joint control where 50 passes run out before
+    # Like "fast" with a 7.5x larger L-BFGS budget: for dense or many-joint control where 40 passes run out before
     # every target is within 1 cm (sparse control stops as early as with "fast").
     "accurate": OptimizationSchedule(
         step_iterations=(0,), final_iterations=300, final_optimizer="lbfgs", lbfgs_history=30, tolerance=0.01,
