@@ -83,23 +83,31 @@ def test_exact_edit_meets_reachable_targets_to_a_tenth_of_a_millimetre(real_feat
     assert torch.allclose(same, features, atol=1e-6)
 
 
-def test_warm_start_of_a_motion_on_its_own_targets_is_its_encoding(tiny_pipeline):
+def test_warm_start_keeps_a_latent_that_meets_its_targets_and_moves_one_that_does_not(tiny_pipeline):
     models = tiny_pipeline.models
     g = torch.Generator().manual_seed(0)
     latent = torch.randn(2, 12, models.tokenizer.config.code_dim, generator=g)
     pad = torch.zeros(2, 12, dtype=torch.bool)
     pad[1, 9:] = True
+    latent = latent.masked_fill(pad[..., None], 0.0)
     with torch.no_grad():
         decoded = models.normalizer.denormalize(models.tokenizer.decode_embedding(latent))
-    control = _control(list(range(0, 36, 4)), [sk.PELVIS], F.features_to_joints(decoded), batch=2)
-    start = warm_start_latent(models.tokenizer, models.normalizer, latent, SCHEDULES["fast"],
-                              targets=control.targets, weights=control.mask.float(), pad=pad)
-    with torch.no_grad():
-        expected = models.tokenizer.encode_latent(models.normalizer.normalize(F.with_consistent_velocities(decoded)))
-    assert start.shape == latent.shape
-    assert torch.equal(start[1, 9:], torch.zeros_like(start[1, 9:]))
-    np.testing.assert_allclose(start[0].numpy(), expected[0].numpy(), atol=1e-4)
-    np.testing.assert_allclose(start[1, :9].numpy(), expected[1, :9].numpy(), atol=1e-4)
+    own = F.features_to_joints(decoded)
+    control = _control(list(range(0, 36, 4)), [sk.PELVIS, sk.LEFT_WRIST], own, batch=2)
+    fast = SCHEDULES["fast"]
+
+    def start_for(targets):
+        return warm_start_latent(models.tokenizer, models.normalizer, latent, fast, targets=targets,
+                                 weights=control.mask.float(), pad=pad)
+
+    kept = start_for(own)  # every target already met: a zero edit, the latent itself
+    np.testing.assert_allclose(kept.numpy(), latent.numpy(), atol=1e-5)
+    moved_targets = own.clone()
+    moved_targets[0, :, :, 0] += torch.linspace(0.0, 0.5, own.shape[1])[:, None]  # sample 0 only: drift sideways
+    moved = start_for(moved_targets)
+    assert float((moved[0] - latent[0]).abs().max()) > 1e-3
+    np.testing.assert_allclose(moved[1].numpy(), latent[1].numpy(), atol=1e-5)  # sample 1's targets are met
+    assert torch.equal(moved[1, 9:], torch.zeros_like(moved[1, 9:]))
 
 
 def test_schedule_validates_the_new_fields():

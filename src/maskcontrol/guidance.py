@@ -53,8 +53,8 @@ class OptimizationSchedule(_Config):
     # passes, the same cost unit as an Adam iteration).
     final_optimizer: str = "adam"
     lbfgs_history: int = 10  # curvature pairs kept per sample by L-BFGS
-    # Start the final latent from an exact feature-space edit toward the joint targets, encoded by the tokenizer
-    # (`warm_start.py`), instead of from the sampled tokens; the edit's bump width in frames and ridge penalty.
+    # Start the final latent from the sampled one moved by an exact feature-space edit toward the joint targets,
+    # as the tokenizer's encoder sees it (`warm_start.py`); the edit's bump width in frames and ridge penalty.
     warm_start: bool = False
     warm_start_width: float = 3.0
     warm_start_ridge: float = 1e-2

@@ -1,14 +1,15 @@
-"""Warm start of the final-latent optimisation: edit the decoded motion in feature space, then encode it.
+"""Warm start of the final-latent optimisation: edit the decoded motion in feature space, encode the change.
 
 The joints are read from a few feature channels only (root velocity and height, and the root-relative joint
 positions `ric`), and with the root's yaw rate left alone they are linear in those channels. So the smooth edit
 of those channels that brings the controlled joints to their targets (Gaussian bumps centred at the token rate,
 one per token, `width` frames wide, ridge-regularised) is a linear least-squares problem, solved exactly and
 without the decoder in a few milliseconds (`solve_edit`). The edited motion's local-velocity channels are made to
-agree with its joints, and the tokenizer's encoder maps it to a continuous latent near the motion manifold. The
-edit is not kept as such (the encoder does not reproduce it exactly: the root path drifts), but the final-latent
-L-BFGS starting there reaches a lower error in the same number of decoder passes than from the sampled tokens
-(BENCHMARKS.md, "What was tried").
+agree with its joints, and the start of the final latent is the sampled latent plus the change the tokenizer's
+encoder sees between the edited and the unedited motion (encoding the edited motion outright lost detail that
+the sampled tokens had: FID 2.18 against 1.86 on the pelvis protocol). The edit is not kept as such (the encoder
+does not reproduce it exactly: the root path drifts), but the final-latent L-BFGS starting there reaches a lower
+error in the same number of decoder passes than from the sampled tokens (BENCHMARKS.md, "What was tried").
 """
 
 from __future__ import annotations
@@ -127,13 +128,15 @@ def warm_start_latent(
     weights: Tensor,
     pad: Tensor | None = None,
 ) -> Tensor:
-    """A start (B, N, D) for the final-latent optimisation: `latent` (B, N, D) decoded, edited in feature space
-    toward the joint `targets` (B, T, 22, 3) weighted by `weights` (B, T, 22) (zero: free; `solve_edit`), and
-    encoded again; zero at `pad` (B, N)."""
+    """A start (B, N, D) for the final-latent optimisation: `latent` (B, N, D) plus the encoder's view of the
+    feature-space edit (`solve_edit`) of its decoded motion toward the joint `targets` (B, T, 22, 3), weighted by
+    `weights` (B, T, 22) (zero: free); zero at `pad` (B, N)."""
     with torch.no_grad():
         decoded = normalizer.denormalize(tokenizer.decode_embedding(latent))  # (B, T, 263)
         edited = solve_edit(decoded, targets, weights, centres=latent.shape[1], width=schedule.warm_start_width,
                             ridge=schedule.warm_start_ridge)
-        edited = F.with_consistent_velocities(edited)
-        start = tokenizer.encode_latent(normalizer.normalize(edited))  # (B, N, D)
+        # The edit as the encoder sees it, added to the sampled latent: a zero edit leaves the latent as it is.
+        both = torch.cat([F.with_consistent_velocities(edited), F.with_consistent_velocities(decoded)])  # (2B, T, 263)
+        encoded_edit, encoded_base = tokenizer.encode_latent(normalizer.normalize(both)).chunk(2)  # (B, N, D) each
+        start = latent + encoded_edit - encoded_base
     return start if pad is None else start.masked_fill(pad[..., None], 0.0)
