@@ -147,9 +147,16 @@ def _unturn(cos: Tensor, sin: Tensor, x: Tensor, z: Tensor) -> tuple[Tensor, Ten
     return cos * x - sin * z, sin * x + cos * z
 
 
-def _root_path(features: Tensor, half_angle: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """cos 2h, sin 2h (..., T) and root positions (..., T, 3) for half yaw angles (..., T)."""
-    cos, sin = torch.cos(2 * half_angle), torch.sin(2 * half_angle)
+def facing_turn(features: Tensor) -> tuple[Tensor, Tensor]:
+    """cos and sin (..., T) of the turn that takes a frame's facing-frame x, z to the world's: world x = cos x -
+    sin z, world z = sin x + cos z (for ric offsets and, one frame later, root velocities)."""
+    half_angle = _root_yaw(features)
+    return torch.cos(2 * half_angle), torch.sin(2 * half_angle)
+
+
+def _root_path(features: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """cos, sin of the facing turn (..., T) and root positions (..., T, 3)."""
+    cos, sin = facing_turn(features)
     velocity_xz = features[..., :-1, ROOT_LIN_VEL]  # (..., T-1, 2)
     zero = torch.zeros_like(velocity_xz[..., :1, 0])
     vx = torch.cat([zero, velocity_xz[..., 0]], dim=-1)  # (..., T): frame t moves by the velocity of t-1
@@ -157,13 +164,6 @@ def _root_path(features: Tensor, half_angle: Tensor) -> tuple[Tensor, Tensor, Te
     world_x, world_z = _unturn(cos, sin, vx, vz)
     root_pos = torch.stack([world_x.cumsum(-1), features[..., ROOT_HEIGHT.start], world_z.cumsum(-1)], dim=-1)
     return cos, sin, root_pos
-
-
-def facing_turn(features: Tensor) -> tuple[Tensor, Tensor]:
-    """cos and sin (..., T) of the turn that takes a frame's facing-frame x, z to the world's: world x = cos x -
-    sin z, world z = sin x + cos z (for ric offsets and, one frame later, root velocities)."""
-    half_angle = _root_yaw(features)
-    return torch.cos(2 * half_angle), torch.sin(2 * half_angle)
 
 
 def recover_root(features: Tensor) -> tuple[Tensor, Tensor]:
@@ -175,7 +175,7 @@ def recover_root(features: Tensor) -> tuple[Tensor, Tensor]:
     half_angle = _root_yaw(features)
     zeros = torch.zeros_like(half_angle)
     root_quat = torch.stack([half_angle.cos(), zeros, half_angle.sin(), zeros], dim=-1)  # (..., T, 4)
-    return root_quat, _root_path(features, half_angle)[2]
+    return root_quat, _root_path(features)[2]
 
 
 def _mask_padding(joints: Tensor, lengths: Tensor | list[int] | None) -> Tensor:
@@ -197,20 +197,23 @@ def features_to_joints(features: Tensor | np.ndarray, lengths: Tensor | list[int
         features = torch.as_tensor(features)
     if features.shape[-1] != FEATURE_DIM:
         raise InputError(f"features must have {FEATURE_DIM} values per frame, got shape {tuple(features.shape)}")
-    cos, sin, root_pos = _root_path(features, _root_yaw(features))  # (..., T), (..., T), (..., T, 3)
+    return _mask_padding(_joints_on_path(features, *_root_path(features)), lengths)
+
+
+def _joints_on_path(features: Tensor, cos: Tensor, sin: Tensor, root_pos: Tensor) -> Tensor:
+    """Global joints (..., T, 22, 3): the ric offsets turned to the world and put on the root path."""
     ric = features[..., RIC].reshape(features.shape[:-1] + (sk.NUM_JOINTS - 1, 3))  # (..., T, 21, 3)
     x, z = _unturn(cos[..., None], sin[..., None], ric[..., 0], ric[..., 2])  # (..., T, 21) each
     body = torch.stack([x + root_pos[..., None, 0], ric[..., 1], z + root_pos[..., None, 2]], dim=-1)
-    joints = torch.cat([root_pos[..., None, :], body], dim=-2)  # (..., T, 22, 3)
-    return _mask_padding(joints, lengths)
+    return torch.cat([root_pos[..., None, :], body], dim=-2)  # (..., T, 22, 3)
 
 
 def with_consistent_velocities(features: Tensor) -> Tensor:
     """Features (..., T, 263) whose local-velocity channels are recomputed from the joints they give (frame t:
     joints t -> t+1 in the root's facing frame at t; the last frame keeps its own), e.g. after an edit of the
     channels the kinematics read (root and ric)."""
-    cos, sin, _ = _root_path(features, _root_yaw(features))
-    joints = features_to_joints(features)  # (..., T, 22, 3)
+    cos, sin, root_pos = _root_path(features)
+    joints = _joints_on_path(features, cos, sin, root_pos)  # (..., T, 22, 3)
     step = joints[..., 1:, :, :] - joints[..., :-1, :, :]  # (..., T-1, 22, 3)
     # Into the facing frame: the inverse of `_unturn`, i.e. the turn by +2h.
     x, z = _unturn(cos[..., :-1, None], -sin[..., :-1, None], step[..., 0], step[..., 2])

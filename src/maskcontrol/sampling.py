@@ -11,6 +11,7 @@ generate_motion
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -168,19 +169,20 @@ def generate_motion(
         if not bool(control.mask.any()):
             control = None
 
-    def loss_fn(joints: Tensor) -> Tensor:
-        total = torch.zeros(joints.shape[0], device=device, dtype=joints.dtype)
-        if control is not None:
-            total = total + joint_target_loss(joints, control)
-        if objective is not None:
-            total = total + objective(joints, lengths)
-        return total
+    def loss_on(target_loss: Callable[[Tensor, ControlTensors], Tensor]) -> Callable[[Tensor], Tensor]:
+        def loss(joints: Tensor) -> Tensor:  # per-sample loss (B,) of joints (B, T, 22, 3)
+            total = torch.zeros(joints.shape[0], device=device, dtype=joints.dtype)
+            if control is not None:
+                total = total + target_loss(joints, control)
+            if objective is not None:
+                total = total + objective(joints, lengths)
+            return total
+        return loss
 
-    def final_loss_fn(joints: Tensor) -> Tensor:  # the final latent's loss
-        if control is None or not schedule.differenced_residuals:
-            return loss_fn(joints)
-        total = differenced_target_loss(joints, control, schedule.absolute_weight)
-        return total + objective(joints, lengths) if objective is not None else total
+    loss_fn = loss_on(joint_target_loss)
+    final_loss_fn = loss_on(  # the final latent's loss
+        functools.partial(differenced_target_loss, absolute_weight=schedule.absolute_weight)
+        if schedule.differenced_residuals else joint_target_loss)
 
     error_fn = (lambda joints: max_target_error(joints, control)) if control is not None and objective is None else None
     guided = control is not None or objective is not None
