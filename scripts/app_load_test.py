@@ -38,12 +38,12 @@ def tiny_model(folder: Path) -> Path:
     import numpy as np
     import torch
 
-    from maskcontrol.config import preset
-    from maskcontrol.control_branch import ControlBranch, ControlConfig
-    from maskcontrol.features import Normalizer
-    from maskcontrol.pipeline import MaskControlPipeline
-    from maskcontrol.tokenizer import MotionTokenizer
-    from maskcontrol.transformer import MaskedTransformer, ResidualTransformer
+    from maskcontrol.models.config import preset
+    from maskcontrol.models.control_branch import ControlBranch, ControlConfig
+    from maskcontrol.motion.features import Normalizer
+    from maskcontrol.generation.pipeline import MaskControlPipeline
+    from maskcontrol.models.tokenizer import MotionTokenizer
+    from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
 
     torch.manual_seed(0)
     config = preset("tiny")
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         [
             sys.executable,
             "-m",
-            "maskcontrol.cli",
+            "maskcontrol.apps.cli",
             "app",
             "--model",
             str(model),

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
-from maskcontrol import skeleton as sk
-from maskcontrol.control import ControlSignal, control_to_spec
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.generation.control import ControlSignal, control_to_spec
 
 OUT = Path("examples")
 PELVIS_HEIGHT = 0.92  # metres, standing pelvis height of the canonical skeleton

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-CLI = [sys.executable, "-m", "maskcontrol.cli"]
+CLI = [sys.executable, "-m", "maskcontrol.apps.cli"]
 CASES = {
     "text_only": ["generate", "a person walks forward and waves", "--length", "120", "--seed", "1"],
     "joint_control": ["generate", "a person walks in a zigzag and waves", "--control",

@@ -5,8 +5,8 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
-from maskcontrol.render import plot_top_view, render_animation
-from maskcontrol.synth import synthesize_clip
+from maskcontrol.motion.render import plot_top_view, render_animation
+from maskcontrol.data.synth.generator import synthesize_clip
 
 out = Path("docs/images")
 out.mkdir(parents=True, exist_ok=True)

@@ -11,7 +11,7 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
-from maskcontrol.render import render_animation
+from maskcontrol.motion.render import render_animation
 
 rows = []
 for folder in map(Path, sys.argv[2:]):

@@ -15,7 +15,7 @@ def real_features() -> np.ndarray:
 
 @pytest.fixture(scope="session")
 def real_joints(real_features) -> np.ndarray:
-    from maskcontrol.features import features_to_joints
+    from maskcontrol.motion.features import features_to_joints
 
     return features_to_joints(torch.as_tensor(real_features)).numpy()
 
@@ -31,12 +31,12 @@ def _one_thread():
 
 def build_tiny_pipeline(real_features, *, seed: int = 0, with_control: bool = True, train_steps: int = 150):
     """A randomly initialised `tiny` pipeline (all components) with the real clip's feature statistics."""
-    from maskcontrol.config import preset
-    from maskcontrol.control_branch import ControlBranch, ControlConfig
-    from maskcontrol.features import Normalizer
-    from maskcontrol.pipeline import MaskControlPipeline
-    from maskcontrol.tokenizer import MotionTokenizer
-    from maskcontrol.transformer import MaskedTransformer, ResidualTransformer
+    from maskcontrol.models.config import preset
+    from maskcontrol.models.control_branch import ControlBranch, ControlConfig
+    from maskcontrol.motion.features import Normalizer
+    from maskcontrol.generation.pipeline import MaskControlPipeline
+    from maskcontrol.models.tokenizer import MotionTokenizer
+    from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
 
     torch.manual_seed(seed)
     config = preset("tiny")

@@ -1,4 +1,4 @@
-"""Tests of maskcontrol.app without a browser: the pure functions (canvas pixels <-> metres, points ->
+"""Tests of maskcontrol.apps.web without a browser: the pure functions (canvas pixels <-> metres, points ->
 ControlSignal, limits) and the app's generate function on the tiny model (files written, gr.Error on bad
 input)."""
 
@@ -11,9 +11,9 @@ import gradio as gr
 import numpy as np
 import pytest
 
-from maskcontrol import app as A
-from maskcontrol import skeleton as sk
-from maskcontrol.control import ControlSignal
+from maskcontrol.apps import web as A
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.generation.control import ControlSignal
 from maskcontrol.errors import InputError
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -322,7 +322,7 @@ def test_draw_canvas_marks_points():
 
 @pytest.fixture(scope="module")
 def tiny_app(tiny_model_dir, tmp_path_factory):
-    from maskcontrol.pipeline import MaskControlPipeline
+    from maskcontrol.generation.pipeline import MaskControlPipeline
 
     pipe = MaskControlPipeline.from_pretrained(tiny_model_dir)
     return A.MaskControlApp(
@@ -420,7 +420,7 @@ def test_generate_with_presets_and_uploads(tiny_app, tmp_path):
 
 def test_generate_timeline_preset(tiny_app):
     if tiny_app._timeline is None:
-        pytest.skip("maskcontrol.timeline is not available")
+        pytest.skip("maskcontrol.generation.timeline is not available")
     result = tiny_app.generate("", 60, "frames", 0, "none", "example timeline: timeline_walk_wave")
     assert [Path(f).name for f in result.files][-1] == "timeline.json"
     assert json.loads((result.folder / "report.json").read_text())["kind"] == "timeline"
@@ -492,7 +492,7 @@ def test_build_blocks_with_a_queue(tiny_app):
 
 
 def test_cli_has_the_app_command():
-    from maskcontrol.cli import build_parser, cmd_app
+    from maskcontrol.apps.cli import build_parser, cmd_app
 
     args = build_parser().parse_args(["app", "--model", "m", "--port", "0", "--max-queue", "4"])
     assert (

@@ -84,7 +84,7 @@ def app_server(playwright_api, tiny_model_dir, tmp_path_factory):
         [
             sys.executable,
             "-m",
-            "maskcontrol.cli",
+            "maskcontrol.apps.cli",
             "app",
             "--model",
             str(tiny_model_dir),

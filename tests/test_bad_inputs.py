@@ -1,6 +1,6 @@
 """The bad-input corpus (tests/bad_inputs/cases.json): every malformed or hostile input gives one clear line.
 
-For each case the CLI (`maskcontrol.cli.main`, in-process) must exit with code 2, print exactly one line on
+For each case the CLI (`maskcontrol.apps.cli.main`, in-process) must exit with code 2, print exactly one line on
 stderr starting with "error:" (no traceback) that contains the case's expected text, print nothing on stdout,
 and leave no file behind: the --out folder does not exist or stays empty, and no temporary file appears under
 the test's folders, the corpus or the model folder. Cases with an `api` entry also call that library function,
@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol.cli import main
+from maskcontrol.apps.cli import main
 from maskcontrol.errors import InputError
 
 CORPUS = Path(__file__).resolve().parent / "bad_inputs"
@@ -76,7 +76,7 @@ def mutate_model(mutation: str, folder: Path) -> Path:
     """Damage a copy of the tiny model in `folder` as `mutation` says; returns the model folder to pass."""
     import safetensors.torch
 
-    from maskcontrol.stages import NORMALIZER_FILE, PIPELINE_FILE
+    from maskcontrol.training.stages import NORMALIZER_FILE, PIPELINE_FILE
 
     tok, tr = folder / "tokenizer", folder / "transformer"
     weights = tok / "model.safetensors"
@@ -236,7 +236,10 @@ def _check_line(text: str, expected: str) -> None:
 
 
 def _api_function(name: str):
-    from maskcontrol import control, motion_io, objectives, pipeline
+    from maskcontrol.generation import control
+    from maskcontrol.motion import io as motion_io
+    from maskcontrol.generation import objectives
+    from maskcontrol.generation import pipeline
 
     functions = {
         "load_control": control.load_control,
@@ -249,7 +252,7 @@ def _api_function(name: str):
         "from_pretrained": pipeline.MaskControlPipeline.from_pretrained,
     }
     if name == "load_timeline":
-        timeline = pytest.importorskip("maskcontrol.timeline")
+        timeline = pytest.importorskip("maskcontrol.generation.timeline")
         return timeline.load_timeline
     return functions[name]
 
@@ -314,7 +317,7 @@ def test_subprocess_exit_code_2_and_one_clean_line(case_id, tmp_path, request):
     argv = _fill(case["argv"], prepared.values)
     # Arguments travel as bytes: a lone surrogate becomes the undecodable byte it stands for (b"\xff").
     argv = [os.fsencode(a) for a in argv]
-    result = subprocess.run([os.fsencode(sys.executable), b"-m", b"maskcontrol.cli", *argv], cwd=tmp_path,
+    result = subprocess.run([os.fsencode(sys.executable), b"-m", b"maskcontrol.apps.cli", *argv], cwd=tmp_path,
                             capture_output=True, timeout=300, env=_subprocess_env())
     stderr = result.stderr.decode("utf-8", errors="replace")
     assert result.returncode == 2, stderr[-2000:]
@@ -338,8 +341,8 @@ def test_non_ascii_text_works(tmp_path, tiny_model_dir, capsys):
 
 def test_pickle_is_never_loaded(tmp_path):
     """A pickle whose loading would run code is refused unread wherever a user file is read."""
-    from maskcontrol.control import load_control
-    from maskcontrol.motion_io import load_motion
+    from maskcontrol.generation.control import load_control
+    from maskcontrol.motion.io import load_motion
 
     marker = tmp_path / "pwned"
 

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol import bench
-from maskcontrol import guidance
-from maskcontrol import sampling
-from maskcontrol import skeleton as sk
-from maskcontrol.cli import main
-from maskcontrol.features import features_to_joints
-from maskcontrol.guidance import OptimizationSchedule, optimize_latent
-from maskcontrol.sampling import ControlTensors, decode_latent, joint_target_loss, max_target_error
+from maskcontrol.eval import bench
+from maskcontrol.generation import guidance
+from maskcontrol.generation import generate as sampling
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.apps.cli import main
+from maskcontrol.motion.features import features_to_joints
+from maskcontrol.generation.guidance import OptimizationSchedule, optimize_latent
+from maskcontrol.generation.generate import ControlTensors, decode_latent, joint_target_loss, max_target_error
 
 # A paper-like schedule small enough for a unit test (the real one runs ~1600 decoder passes per motion).
 SMALL_PAPER = OptimizationSchedule(step_iterations=(0, 0, 2), final_iterations=6)

@@ -11,12 +11,14 @@ import torch
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
-from maskcontrol import bvh, files
-from maskcontrol import skeleton as sk
+from maskcontrol.motion import bvh
+
+from maskcontrol import files
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
-from maskcontrol.features import features_to_joints
-from maskcontrol.kinematics import forward_kinematics
-from maskcontrol.quaternion import qnormalize
+from maskcontrol.motion.features import features_to_joints
+from maskcontrol.motion.kinematics import forward_kinematics
+from maskcontrol.motion.quaternion import qnormalize
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "000612.npy"
 MM = 1e-3

@@ -7,12 +7,12 @@ import pytest
 import safetensors.torch
 import torch
 
-from maskcontrol import checkpoint
-from maskcontrol.checkpoint import load_component, load_training_state, save_component, save_training_state
-from maskcontrol.config import ModelConfig, preset
+from maskcontrol.models import checkpoint
+from maskcontrol.models.checkpoint import load_component, load_training_state, save_component, save_training_state
+from maskcontrol.models.config import ModelConfig, preset
 from maskcontrol.errors import InputError
-from maskcontrol.tokenizer import MotionTokenizer
-from maskcontrol.transformer import MaskedTransformer, ResidualTransformer, generate_base, generate_residual
+from maskcontrol.models.tokenizer import MotionTokenizer
+from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer, generate_base, generate_residual
 
 CFG = preset("tiny")
 

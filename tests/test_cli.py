@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 
-from maskcontrol.cli import main
+from maskcontrol.apps.cli import main
 
 
 def test_generate_with_control_writes_every_output(tmp_path, tiny_model_dir):
@@ -52,7 +52,7 @@ def test_bad_input_exits_2_with_one_line_and_no_files(tmp_path, tiny_model_dir):
     bad.write_text('{"length": 120, "targets": [{"joint": "tail", "frame": 3, "position": [0, 1, 0]}]}')
     out = tmp_path / "out"
     result = subprocess.run(
-        [sys.executable, "-m", "maskcontrol.cli", "generate", "walk", "--control", str(bad), "--model",
+        [sys.executable, "-m", "maskcontrol.apps.cli", "generate", "walk", "--control", str(bad), "--model",
          str(tiny_model_dir), "--out", str(out)],
         capture_output=True, text=True, timeout=300,
     )

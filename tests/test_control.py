@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from maskcontrol import skeleton as sk
-from maskcontrol.control import ControlSignal, control_from_spec, control_to_spec, load_control, stack_controls
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.generation.control import ControlSignal, control_from_spec, control_to_spec, load_control, stack_controls
 from maskcontrol.errors import InputError
 
 

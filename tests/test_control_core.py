@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol import skeleton as sk
-from maskcontrol.control import ControlSignal
-from maskcontrol.features import features_to_joints
-from maskcontrol.control_branch import ControlBranch, ControlConfig, control_input
-from maskcontrol.guidance import OptimizationSchedule, des_embedding, optimize_latent, optimize_logits
-from maskcontrol.sampling import ControlTensors, decode_latent, joint_target_loss
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.generation.control import ControlSignal
+from maskcontrol.motion.features import features_to_joints
+from maskcontrol.models.control_branch import ControlBranch, ControlConfig, control_input
+from maskcontrol.generation.guidance import OptimizationSchedule, des_embedding, optimize_latent, optimize_logits
+from maskcontrol.generation.generate import ControlTensors, decode_latent, joint_target_loss
 
 
 def random_control(batch: int, frames: int, seed: int = 0):

@@ -1,8 +1,8 @@
 import numpy as np
 
-from maskcontrol.bvh import write_bvh
-from maskcontrol.cli import main
-from maskcontrol.dataset import TextMotionDataset
+from maskcontrol.motion.bvh import write_bvh
+from maskcontrol.apps.cli import main
+from maskcontrol.data.dataset import TextMotionDataset
 
 
 def test_bvh_clips_import_into_a_readable_layout(tmp_path, real_joints):

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from maskcontrol.dataset import MotionWindowDataset, TextMotionDataset, parse_text_line, read_split
+from maskcontrol.data.dataset import MotionWindowDataset, TextMotionDataset, parse_text_line, read_split
 from maskcontrol.errors import InputError
-from maskcontrol.features import FEATURE_DIM, features_to_joints
+from maskcontrol.motion.features import FEATURE_DIM, features_to_joints
 
 
 def write_layout(root, clips: dict[str, tuple[np.ndarray, list[str]]], split_ids=None):

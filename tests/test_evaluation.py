@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol import skeleton as sk
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
-from maskcontrol.evaluation import (
+from maskcontrol.eval.protocols import (
     PROTOCOLS,
     GeneratedBatch,
     evaluate,
@@ -19,8 +19,8 @@ from maskcontrol.evaluation import (
     ground_truth_generator,
     validate_density,
 )
-from maskcontrol.evaluator import Evaluator, EvaluatorConfig, WordVectorizer
-from maskcontrol.features import Normalizer
+from maskcontrol.eval.evaluator import Evaluator, EvaluatorConfig, WordVectorizer
+from maskcontrol.motion.features import Normalizer
 
 LENGTHS = (48, 64, 80, 100, 120, 150, 60, 72, 88, 96, 140, 180)
 
@@ -288,8 +288,8 @@ def test_logits_optimisation_lowers_the_control_error(tiny_pipeline, dataset_dir
 
 
 def test_cli_end_to_end(tmp_path, tiny_model_dir, dataset_dir, capsys):
-    from maskcontrol.checkpoint import save_component
-    from maskcontrol.cli import main
+    from maskcontrol.models.checkpoint import save_component
+    from maskcontrol.apps.cli import main
 
     model = tmp_path / "model"
     shutil.copytree(tiny_model_dir, model)

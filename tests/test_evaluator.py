@@ -14,10 +14,10 @@ from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence
 from torch.utils.data import default_collate
 
-from maskcontrol import skeleton as sk
-from maskcontrol.checkpoint import load_component, save_component
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.models.checkpoint import load_component, save_component
 from maskcontrol.errors import InputError
-from maskcontrol.evaluator import (
+from maskcontrol.eval.evaluator import (
     POS_ENUMERATOR,
     Evaluator,
     EvaluatorConfig,
@@ -30,8 +30,8 @@ from maskcontrol.evaluator import (
     load_official_evaluator,
     safe_unpickle,
 )
-from maskcontrol.features import FEATURE_DIM
-from maskcontrol.metrics import r_precision
+from maskcontrol.motion.features import FEATURE_DIM
+from maskcontrol.eval.metrics import r_precision
 
 WORD_DIM = 16
 
@@ -446,7 +446,7 @@ def test_restricted_unpickler_refuses_globals(tmp_path):
 
 
 def test_evaluator_task_runs_in_the_training_loop(tmp_path, minilm_words):
-    from maskcontrol.training import TrainConfig, fit
+    from maskcontrol.training.loop import TrainConfig, fit
 
     root = _write_dataset(tmp_path / "data")
     task = EvaluatorTask(root, EvaluatorConfig.tiny(), vectorizer=minilm_words)

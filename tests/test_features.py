@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol import skeleton as sk
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
-from maskcontrol.features import (
+from maskcontrol.motion.features import (
     FEATURE_DIM,
     FOOT_CONTACT,
     RIC,
@@ -17,7 +17,7 @@ from maskcontrol.features import (
     humanml3d_normalizer,
     joints_to_features,
 )
-from maskcontrol.quaternion import qrot, yaw_quaternion
+from maskcontrol.motion.quaternion import qrot, yaw_quaternion
 
 
 def test_real_clip_round_trip_within_1mm(real_features, real_joints):

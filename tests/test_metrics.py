@@ -7,8 +7,8 @@ import pytest
 import torch
 from scipy.ndimage import uniform_filter1d
 
-from maskcontrol import metrics as M
-from maskcontrol import skeleton as sk
+from maskcontrol.eval import metrics as M
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
 
 # -------------------------------------------------------------------------------------------------------- FID

@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol import bvh, files
+from maskcontrol.motion import bvh
+
+from maskcontrol import files
 from maskcontrol.errors import InputError
-from maskcontrol.features import features_to_joints, joints_to_features
-from maskcontrol.motion_io import convert_motion, load_motion, save_motion
+from maskcontrol.motion.features import features_to_joints, joints_to_features
+from maskcontrol.motion.io import convert_motion, load_motion, save_motion
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "000612.npy"
 MM = 1e-3

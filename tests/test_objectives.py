@@ -11,9 +11,9 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from maskcontrol import objectives as ob
-from maskcontrol import skeleton as sk
-from maskcontrol.control import ControlSignal
+from maskcontrol.generation import objectives as ob
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.generation.control import ControlSignal
 from maskcontrol.errors import InputError
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "objectives"

@@ -18,12 +18,12 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from maskcontrol import skeleton as sk
-from maskcontrol.control import ControlSignal, control_from_spec, control_to_spec
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.generation.control import ControlSignal, control_from_spec, control_to_spec
 from maskcontrol.errors import InputError
-from maskcontrol.features import features_to_joints, joints_to_features
-from maskcontrol.kinematics import forward_kinematics
-from maskcontrol.objectives import OBJECTIVE_TYPES, JointTargets, WeightedSum, objective_from_spec
+from maskcontrol.motion.features import features_to_joints, joints_to_features
+from maskcontrol.motion.kinematics import forward_kinematics
+from maskcontrol.generation.objectives import OBJECTIVE_TYPES, JointTargets, WeightedSum, objective_from_spec
 
 FUZZ = settings(max_examples=150, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -205,7 +205,7 @@ def test_objective_parser_raises_only_input_error(spec, length):
 
 
 try:
-    from maskcontrol import timeline
+    from maskcontrol.generation import timeline
 except ImportError:  # pragma: no cover - the timeline module is optional here
     timeline = None
 PARTS = sorted(sk.BODY_PARTS)
@@ -246,7 +246,7 @@ timeline_specs = weighted(timeline_spec_like(), junk, 5)
 @given(spec=timeline_specs)
 def test_timeline_parser_raises_only_input_error(spec):
     if timeline is None:
-        pytest.skip("maskcontrol.timeline is not available")
+        pytest.skip("maskcontrol.generation.timeline is not available")
     try:
         parsed = timeline.parse_timeline(spec)
     except InputError as error:

@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from maskcontrol.quaternion import (
+from maskcontrol.motion.quaternion import (
     cont6d_to_quat,
     euler_to_quat,
     matrix_to_quat,

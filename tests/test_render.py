@@ -1,4 +1,4 @@
-"""Tests of maskcontrol.render: files that read back, pictures that show the right thing in the right place."""
+"""Tests of maskcontrol.motion.render: files that read back, pictures that show the right thing in the right place."""
 
 from __future__ import annotations
 
@@ -9,7 +9,9 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from maskcontrol import render, skeleton
+from maskcontrol.motion import render
+
+from maskcontrol.motion import skeleton
 from maskcontrol.errors import InputError
 
 

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol import captions as cap
-from maskcontrol import skeleton as sk
-from maskcontrol import synth
-from maskcontrol.features import FEATURE_DIM, features_to_joints
-from maskcontrol.kinematics import facing_forward
-from maskcontrol.synth import Action, Program, Segment, Style
+from maskcontrol.data.synth import captions as cap
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.data.synth import generator as synth
+from maskcontrol.motion.features import FEATURE_DIM, features_to_joints
+from maskcontrol.motion.kinematics import facing_forward
+from maskcontrol.data.synth.generator import Action, Program, Segment, Style
 
 N_CLIPS = 8
 SEED = 11
@@ -79,7 +79,7 @@ def test_mean_std_follow_the_train_split(dataset):
     train = (root / "train.txt").read_text().split()
     stacked = np.concatenate([np.load(root / "new_joint_vecs" / f"{name}.npy") for name in train])
     stacked = stacked.astype(np.float64)
-    from maskcontrol.features import Normalizer
+    from maskcontrol.motion.features import Normalizer
 
     expected = Normalizer.fit(stacked)
     np.testing.assert_allclose(np.load(root / "Mean.npy"), expected.mean, rtol=1e-5, atol=1e-6)

@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 
 from maskcontrol.errors import InputError
-from maskcontrol.text_encoder import (
+from maskcontrol.models.text_encoders import (
     CachedTextEncoder,
     ClipTextEncoder,
     MiniLMTextEncoder,

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from maskcontrol import skeleton as sk
-from maskcontrol import timeline as tl
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.generation import timeline as tl
 from maskcontrol.errors import InputError
-from maskcontrol.pipeline import MotionOutput
+from maskcontrol.generation.pipeline import MotionOutput
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -426,7 +426,7 @@ def test_edit_keeps_the_other_parts(tiny_pipeline, real_joints):
 
 
 def test_cli_rejects_bad_input_before_writing(tmp_path, capsys, tiny_model_dir):
-    from maskcontrol.cli import main
+    from maskcontrol.apps.cli import main
 
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(spec_of(entry(part="tentacle"))))
@@ -451,7 +451,7 @@ def test_cli_rejects_bad_input_before_writing(tmp_path, capsys, tiny_model_dir):
 
 def run_cli_fast(args, out, model_dir):
     """`maskcontrol ARGS --out OUT --model MODEL_DIR`, without logits optimisation or video: the exit code."""
-    from maskcontrol.cli import main
+    from maskcontrol.apps.cli import main
 
     return main([*args, "--out", str(out), "--model", str(model_dir), "--schedule", "none", "--no-video"])
 

@@ -3,8 +3,8 @@ import dataclasses
 import pytest
 import torch
 
-from maskcontrol.config import preset
-from maskcontrol.tokenizer import EMAQuantizer, MotionTokenizer
+from maskcontrol.models.config import preset
+from maskcontrol.models.tokenizer import EMAQuantizer, MotionTokenizer
 
 
 def smooth_batch(batch: int = 2, frames: int = 32, seed: int = 0) -> torch.Tensor:

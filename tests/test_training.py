@@ -19,13 +19,13 @@ import pytest
 import safetensors.torch
 import torch
 
-from maskcontrol.checkpoint import load_component
-from maskcontrol.cli import main as cli_main
-from maskcontrol.config import preset
+from maskcontrol.models.checkpoint import load_component
+from maskcontrol.apps.cli import main as cli_main
+from maskcontrol.models.config import preset
 from maskcontrol.errors import InputError
-from maskcontrol.stages import TokenizerStage, TransformerStage
-from maskcontrol.tokenizer import MotionTokenizer
-from maskcontrol.training import (
+from maskcontrol.training.stages import TokenizerStage, TransformerStage
+from maskcontrol.models.tokenizer import MotionTokenizer
+from maskcontrol.training.loop import (
     DUMP_RANK_STATE_ENV,
     Distributed,
     TrainConfig,
@@ -33,7 +33,7 @@ from maskcontrol.training import (
     fit,
     training_state_path,
 )
-from maskcontrol.transformer import MaskedTransformer
+from maskcontrol.models.transformer import MaskedTransformer
 
 CPU = Distributed(device=torch.device("cpu"))
 # (start, end) frames of the real 199-frame clip: 8 training clips, 2 validation clips.
@@ -215,7 +215,7 @@ def test_cli_resume_after_kill_9_is_bit_identical(data_dir, tmp_path):
     """`maskcontrol train` killed with SIGKILL after its first checkpoint, then run again with --resume, ends
     with the same weights as an uninterrupted run (the same CLI code, in this process, on one thread too)."""
     steps = ["--steps", "30", "--save-every", "5", "--warmup", "20"]  # a resume inside the warm-up
-    python = [sys.executable, "-m", "maskcontrol.cli"]
+    python = [sys.executable, "-m", "maskcontrol.apps.cli"]
     log = tmp_path / "victim.log"
     with log.open("wb") as sink:
         victim = subprocess.Popen([*python, *cli_train(data_dir, tmp_path / "run", *steps)], env=subprocess_env(),
@@ -263,7 +263,7 @@ def test_torchrun_two_processes_end_identical(data_dir, tmp_path):
     torchrun = Path(sys.executable).with_name("torchrun")
     launcher = [str(torchrun)] if torchrun.is_file() else [sys.executable, "-m", "torch.distributed.run"]
     command = [*launcher, "--nproc_per_node", "2", "--master_addr", "127.0.0.1", "--master_port",
-               str(free_port()), "-m", "maskcontrol.cli",
+               str(free_port()), "-m", "maskcontrol.apps.cli",
                *cli_train(data_dir, tmp_path / "m", "--steps", "8", "--save-every", "4", "--warmup", "2")]
     done = subprocess.run(command, env=subprocess_env(**{DUMP_RANK_STATE_ENV: str(dump)}), capture_output=True,
                           timeout=180)  # ranks out of step would hang in a collective

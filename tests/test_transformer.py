@@ -4,8 +4,8 @@ import math
 import pytest
 import torch
 
-from maskcontrol.config import preset
-from maskcontrol.transformer import (
+from maskcontrol.models.config import preset
+from maskcontrol.models.transformer import (
     MaskedTransformer,
     ResidualTransformer,
     base_training_loss,
@@ -330,7 +330,7 @@ def test_generate_residual():
 
 def test_generation_restores_every_submodules_mode():
     """A wrapper in training mode around a base in eval mode: generation must not leave the base training."""
-    from maskcontrol.control_branch import ControlBranch, ControlConfig, ControlledTransformer
+    from maskcontrol.models.control_branch import ControlBranch, ControlConfig, ControlledTransformer
 
     base = base_model().eval()
     branch = ControlBranch(ControlConfig(transformer=base.config), base=base).eval()

@@ -3,15 +3,15 @@
 import numpy as np
 import torch
 
-from maskcontrol import features as F
-from maskcontrol import skeleton as sk
-from maskcontrol.guidance import SCHEDULES, OptimizationSchedule
-from maskcontrol.sampling import (
+from maskcontrol.motion import features as F
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.generation.guidance import SCHEDULES, OptimizationSchedule
+from maskcontrol.generation.generate import (
     ControlTensors,
     differenced_target_loss,
     joint_target_loss,
 )
-from maskcontrol.warm_start import EDITABLE_CHANNELS, solve_edit, warm_start_latent
+from maskcontrol.generation.warm_start import EDITABLE_CHANNELS, solve_edit, warm_start_latent
 
 
 def _control(frames, joints, targets, batch=1):

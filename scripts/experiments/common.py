@@ -9,9 +9,9 @@ import time
 import numpy as np
 import torch
 
-from maskcontrol import bench as B
-from maskcontrol import sampling
-from maskcontrol.pipeline import MaskControlPipeline
+from maskcontrol.eval import bench as B
+from maskcontrol.generation import generate as sampling
+from maskcontrol.generation.pipeline import MaskControlPipeline
 
 
 class Experiment:

@@ -4,8 +4,8 @@ import time
 
 import torch
 
-from maskcontrol.pipeline import MaskControlPipeline
-from maskcontrol.sampling import decode_latent
+from maskcontrol.generation.pipeline import MaskControlPipeline
+from maskcontrol.generation.generate import decode_latent
 
 torch.set_num_threads(2)
 pipe = MaskControlPipeline.from_pretrained()

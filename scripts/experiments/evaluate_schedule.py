@@ -6,8 +6,8 @@ import dataclasses
 import sys
 import time
 
-from maskcontrol import guidance
-from maskcontrol.evaluation import run_evaluation
+from maskcontrol.generation import guidance
+from maskcontrol.eval.protocols import run_evaluation
 
 if len(sys.argv) != 7:
     raise SystemExit(__doc__)

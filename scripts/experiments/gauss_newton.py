@@ -5,9 +5,9 @@ import torch
 from common import Experiment, usage
 from torch.func import linearize, vjp
 
-from maskcontrol import bench as B
-from maskcontrol import sampling
-from maskcontrol.guidance import SCHEDULES
+from maskcontrol.eval import bench as B
+from maskcontrol.generation import generate as sampling
+from maskcontrol.generation.guidance import SCHEDULES
 
 experiment = Experiment(usage(__doc__))
 current = {}

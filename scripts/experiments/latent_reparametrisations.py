@@ -5,7 +5,7 @@ import math
 import torch
 from common import Experiment, usage
 
-from maskcontrol.guidance import SCHEDULES, minimize_lbfgs
+from maskcontrol.generation.guidance import SCHEDULES, minimize_lbfgs
 
 experiment = Experiment(usage(__doc__))
 scale = experiment.models.tokenizer.codebook(0).std(0)  # (D,)

@@ -5,7 +5,7 @@ import dataclasses
 import torch
 from common import Experiment, usage
 
-from maskcontrol.guidance import SCHEDULES
+from maskcontrol.generation.guidance import SCHEDULES
 
 experiment = Experiment(usage(__doc__))
 iterations = {"n": 0.0}

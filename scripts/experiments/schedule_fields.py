@@ -5,7 +5,7 @@ import dataclasses
 
 from common import Experiment, usage
 
-from maskcontrol.guidance import SCHEDULES
+from maskcontrol.generation.guidance import SCHEDULES
 
 experiment = Experiment(usage(__doc__))
 for variant in experiment.variants:

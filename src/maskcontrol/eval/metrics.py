@@ -1,0 +1,555 @@
+"""Evaluation metrics: text-motion (Guo et al. 2022), spatial control (GMD / OmniControl / MaskControl), foot
+skating, HSI constraints (ProgMoGen) and the confidence interval over repeats.
+
+Every function is pure: inputs are numpy arrays or torch tensors (converted to float64 numpy), randomness
+comes only from an explicit `rng` argument, and nothing is printed or cached. Shapes use B samples, T frames,
+22 joints, D embedding channels. Positions are global joint coordinates in metres with Y up (HumanML3D); the
+tables in the papers show control errors in cm, the functions here return metres.
+
+Sources (see shared/design/*.md for the reading of each repository):
+- text-motion metrics: T2M `utils/metrics.py` as used by MoMask `utils/eval_t2m.py` and MaskControl;
+- control metrics: MaskControl / GMD `data_loaders/humanml/utils/metrics.py` (`compute_kps_error`,
+  `calculate_trajectory_error`, strict), and OmniControl's `control_l2` as an option;
+- foot skating: `calculate_skating_ratio` (GMD, copied by OmniControl and MaskControl);
+- HSI tasks and max acceleration: ProgMoGen `task_configs_eval/*`, `atomic_lib/math_utils.py`,
+  `eval/metrics2.py`.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+from scipy import linalg
+from scipy.ndimage import uniform_filter1d
+
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.errors import InputError
+
+__all__ = [
+    "HSI_TASKS",
+    "confidence_interval",
+    "constraint_metrics",
+    "control_errors",
+    "diversity",
+    "euclidean_distance_matrix",
+    "fid",
+    "foot_skating_ratio",
+    "foot_skating_ratios",
+    "frechet_distance",
+    "gaussian_statistics",
+    "hsi_constraint_error",
+    "hsi_metrics",
+    "matching_score",
+    "max_acceleration",
+    "multimodality",
+    "per_joint_errors",
+    "r_precision",
+]
+
+ArrayLike = np.ndarray | torch.Tensor
+
+
+def _array(x: ArrayLike | list | tuple, name: str, ndim: int | None = None) -> np.ndarray:
+    """Any array-like as float64 numpy (tensors are detached and moved to the CPU)."""
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu().double().numpy()
+    a = np.asarray(x, dtype=np.float64)
+    if ndim is not None and a.ndim != ndim:
+        raise InputError(f"{name} must have {ndim} dimensions, got shape {tuple(a.shape)}")
+    return a
+
+
+def _bool_array(x: ArrayLike, name: str) -> np.ndarray:
+    if isinstance(x, torch.Tensor):
+        x = x.detach().cpu().numpy()
+    a = np.asarray(x)
+    if a.dtype != np.bool_:
+        a = a != 0
+    return a
+
+
+def _lengths(lengths: ArrayLike | list | None, batch: int, frames: int) -> np.ndarray:
+    """(B,) int64 lengths, defaulting to the full T; each must be in [1, T]."""
+    if lengths is None:
+        return np.full(batch, frames, dtype=np.int64)
+    if isinstance(lengths, torch.Tensor):
+        lengths = lengths.detach().cpu().numpy()
+    out = np.asarray(lengths).astype(np.int64).reshape(-1)
+    if out.shape != (batch,):
+        raise InputError(f"lengths must hold one value per sample ({batch}), got shape {out.shape}")
+    if (out < 1).any() or (out > frames).any():
+        raise InputError(f"lengths must be in [1, {frames}], got min {out.min()} max {out.max()}")
+    return out
+
+
+def _rng(rng: np.random.Generator | int | None) -> np.random.Generator:
+    return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+
+
+def _joints(x: ArrayLike, name: str) -> np.ndarray:
+    a = _array(x, name)
+    if a.ndim != 4 or a.shape[2:] != (sk.NUM_JOINTS, 3):
+        raise InputError(f"{name} must have shape (B, T, {sk.NUM_JOINTS}, 3), got {tuple(a.shape)}")
+    return a
+
+
+# ============================================================================================================
+# Text-motion metrics (Guo et al. 2022 evaluator embeddings)
+# ============================================================================================================
+
+
+def euclidean_distance_matrix(a: ArrayLike, b: ArrayLike) -> np.ndarray:
+    """Pairwise Euclidean distances (..., N, M) between rows of a (..., N, D) and b (..., M, D).
+
+    The T2M formula sqrt(|a|^2 - 2 a.b + |b|^2), clamped at 0 before the root (the reference can return NaN
+    for a tiny negative value; here it returns 0).
+    """
+    a, b = _array(a, "a"), _array(b, "b")
+    squared = (
+        (a**2).sum(-1)[..., :, None] - 2.0 * a @ np.swapaxes(b, -1, -2) + (b**2).sum(-1)[..., None, :]
+    )
+    return np.sqrt(np.maximum(squared, 0.0))
+
+
+def gaussian_statistics(embeddings: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (D,) and covariance (D, D) of embeddings (N, D): `mean(axis=0)`, `np.cov(rowvar=False)`."""
+    x = _array(embeddings, "embeddings", ndim=2)
+    if x.shape[0] < 2:
+        raise InputError(f"a covariance needs at least 2 embeddings, got {x.shape[0]}")
+    return x.mean(axis=0), np.cov(x, rowvar=False)
+
+
+def frechet_distance(
+    mu1: ArrayLike, sigma1: ArrayLike, mu2: ArrayLike, sigma2: ArrayLike, eps: float = 1e-6
+) -> float:
+    """Fréchet distance between N(mu1, sigma1) and N(mu2, sigma2).
+
+    d^2 = |mu1 - mu2|^2 + Tr(sigma1 + sigma2 - 2 sqrtm(sigma1 sigma2)), with scipy's `sqrtm` (T2M
+    `calculate_frechet_distance`). As in the reference: if the matrix root is not finite, eps*I is added to
+    both covariances and the root retaken; an imaginary part is dropped when the diagonal's is below 1e-3,
+    otherwise a ValueError is raised.
+    """
+    mu1, mu2 = np.atleast_1d(_array(mu1, "mu1")), np.atleast_1d(_array(mu2, "mu2"))
+    sigma1, sigma2 = np.atleast_2d(_array(sigma1, "sigma1")), np.atleast_2d(_array(sigma2, "sigma2"))
+    if mu1.shape != mu2.shape or sigma1.shape != sigma2.shape or sigma1.shape != mu1.shape * 2:
+        raise InputError(
+            f"mismatched Gaussian statistics: means {mu1.shape} / {mu2.shape}, covariances "
+            f"{sigma1.shape} / {sigma2.shape}"
+        )
+    diff = mu1 - mu2
+    covmean = linalg.sqrtm(sigma1 @ sigma2)
+    if not np.isfinite(covmean).all():
+        offset = np.eye(sigma1.shape[0]) * eps
+        covmean = linalg.sqrtm((sigma1 + offset) @ (sigma2 + offset))
+    if np.iscomplexobj(covmean):
+        if not np.allclose(np.diagonal(covmean).imag, 0, atol=1e-3):
+            raise ValueError(f"imaginary component {np.max(np.abs(covmean.imag))} in the FID matrix root")
+        covmean = covmean.real
+    return float(diff @ diff + np.trace(sigma1) + np.trace(sigma2) - 2.0 * np.trace(covmean))
+
+
+def fid(real_embeddings: ArrayLike, generated_embeddings: ArrayLike, eps: float = 1e-6) -> float:
+    """FID of real (N, D) and generated (M, D) motion embeddings: Fréchet distance of the Gaussian fits."""
+    mu1, sigma1 = gaussian_statistics(real_embeddings)
+    mu2, sigma2 = gaussian_statistics(generated_embeddings)
+    return frechet_distance(mu1, sigma1, mu2, sigma2, eps=eps)
+
+
+def _full_batches(text: np.ndarray, motion: np.ndarray, batch: int) -> tuple[np.ndarray, np.ndarray]:
+    """(nb, batch, D) views of the first nb*batch rows (the reference loader has drop_last=True)."""
+    if text.shape != motion.shape:
+        raise InputError(f"text and motion embeddings differ in shape: {text.shape} vs {motion.shape}")
+    if batch < 1 or text.shape[0] < batch:
+        raise InputError(f"R-precision needs at least one full batch of {batch} pairs, got {text.shape[0]}")
+    nb = text.shape[0] // batch
+    d = text.shape[1]
+    return text[: nb * batch].reshape(nb, batch, d), motion[: nb * batch].reshape(nb, batch, d)
+
+
+def r_precision(
+    text_embeddings: ArrayLike, motion_embeddings: ArrayLike, batch: int = 32, top_k: int = 3
+) -> np.ndarray:
+    """R-precision top-1..top-k of matched text (N, D) / motion (N, D) embeddings; returns (top_k,).
+
+    T2M `calculate_R_precision`: the pairs are cut into consecutive batches of `batch` (32 in every paper; a
+    trailing partial batch is dropped, as the reference's drop_last loader does). In each batch, the Euclidean
+    distance matrix (batch, batch) between texts and motions is argsorted along each row (stable sort here); a
+    text scores a hit at k when its own motion is among the k nearest. Entry k-1 is the hit rate at k over all
+    rows of the full batches. Random embeddings give about k / batch.
+    """
+    text, motion = _array(text_embeddings, "text", 2), _array(motion_embeddings, "motion", 2)
+    text, motion = _full_batches(text, motion, batch)
+    if not 1 <= top_k <= batch:
+        raise InputError(f"top_k must be in [1, {batch}], got {top_k}")
+    order = np.argsort(euclidean_distance_matrix(text, motion), axis=-1, kind="stable")  # (nb, batch, batch)
+    rank = np.argmax(order == np.arange(batch)[None, :, None], axis=-1)  # (nb, batch) position of the pair
+    return np.array([(rank < k).mean() for k in range(1, top_k + 1)])
+
+
+def matching_score(
+    text_embeddings: ArrayLike, motion_embeddings: ArrayLike, batch: int | None = None
+) -> float:
+    """MM-Dist: mean Euclidean distance |t_i - m_i| between matched text and motion embeddings (N, D).
+
+    The reference sums the trace of each batch's distance matrix and divides by the number of samples; with
+    `batch` given, only the full batches count (as with its drop_last loader), otherwise every row does.
+    """
+    text, motion = _array(text_embeddings, "text", 2), _array(motion_embeddings, "motion", 2)
+    if batch is not None:
+        text, motion = (x.reshape(-1, x.shape[-1]) for x in _full_batches(text, motion, batch))
+    if text.shape != motion.shape or text.shape[0] == 0:
+        raise InputError(f"need matched, non-empty embeddings, got {text.shape} and {motion.shape}")
+    return float(np.linalg.norm(text - motion, axis=-1).mean())
+
+
+def diversity(
+    embeddings: ArrayLike,
+    pairs: int = 300,
+    rng: np.random.Generator | int | None = None,
+    small_set_pairs: int = 100,
+) -> float:
+    """Mean distance between random pairs of motion embeddings (N, D).
+
+    T2M `calculate_diversity`: two index sets of size S are drawn independently, each without replacement, and
+    Diversity = mean_i |x[a_i] - x[b_i]| (a_i may equal b_i). MoMask/MaskControl use S = `pairs` = 300 when
+    N > 300 and S = `small_set_pairs` = 100 otherwise. Needs N >= S (the reference asserts N > S).
+    """
+    x = _array(embeddings, "embeddings", ndim=2)
+    n = x.shape[0]
+    times = pairs if n > pairs else small_set_pairs
+    if n < times:
+        raise InputError(f"diversity draws {times} pairs without replacement; needs {times} samples, got {n}")
+    g = _rng(rng)
+    first = g.choice(n, times, replace=False)
+    second = g.choice(n, times, replace=False)
+    return float(np.linalg.norm(x[first] - x[second], axis=-1).mean())
+
+
+def multimodality(
+    embeddings: ArrayLike, pairs: int = 10, rng: np.random.Generator | int | None = None
+) -> float:
+    """Mean distance between pairs of motions generated for the same text; embeddings (N, R, D).
+
+    T2M `calculate_multimodality`: two sets of `pairs` repeat indices among the R are drawn (each without
+    replacement, shared by every text) and MModality = mean over texts and pairs of |x[n, a_i] - x[n, b_i]|.
+    The protocol uses R = 30 generations per text and 10 pairs.
+    """
+    x = _array(embeddings, "embeddings", ndim=3)
+    if x.shape[1] < pairs:
+        raise InputError(f"multimodality draws {pairs} of the {x.shape[1]} repeats per text; generate more")
+    g = _rng(rng)
+    first = g.choice(x.shape[1], pairs, replace=False)
+    second = g.choice(x.shape[1], pairs, replace=False)
+    return float(np.linalg.norm(x[:, first] - x[:, second], axis=-1).mean())
+
+
+# ============================================================================================================
+# Spatial-control metrics
+# ============================================================================================================
+
+
+def control_errors(
+    pred_joints: ArrayLike,
+    target_joints: ArrayLike,
+    mask: ArrayLike,
+    lengths: ArrayLike | list | None = None,
+    *,
+    reduction: Literal["frame", "location"] = "frame",
+) -> dict[str, float]:
+    """The strict trajectory / location / average control errors (GMD, OmniControl, MaskControl).
+
+    Args:
+        pred_joints: (B, T, 22, 3) generated global joints, metres.
+        target_joints: (B, T, 22, 3) control targets (only the masked entries are read).
+        mask: (B, T, 22) bool, True where a joint is controlled at a frame.
+        lengths: (B,) valid frames per sample; frames >= length are ignored (default: all T).
+        reduction: what one "location" is.
+            "frame" (default, MaskControl/GMD `compute_kps_error`): e_{s,f} = mean over the controlled joints
+            j of frame f of |pred - target|_2; the locations of sample s are its controlled frames F_s.
+            "location" (OmniControl `control_l2`): every controlled (frame, joint) pair is a location.
+            The two agree whenever one joint is controlled per frame.
+
+    Returns:
+        dict with, each averaged over the samples that have at least one controlled location (samples without
+        any are skipped):
+        traj_fail_50cm / traj_fail_20cm: 1 - all(e <= threshold) per sample (fails if any location is off);
+        loc_fail_50cm / loc_fail_20cm: fraction of the sample's locations with e > threshold;
+        avg_err: mean e over the sample's locations, metres.
+    """
+    pred, target = _joints(pred_joints, "pred_joints"), _joints(target_joints, "target_joints")
+    if pred.shape != target.shape:
+        raise InputError(f"pred_joints {pred.shape} and target_joints {target.shape} differ in shape")
+    b, t = pred.shape[:2]
+    m = _bool_array(mask, "mask")
+    if m.shape != (b, t, sk.NUM_JOINTS):
+        raise InputError(f"mask must have shape {(b, t, sk.NUM_JOINTS)}, got {m.shape}")
+    n_frames = _lengths(lengths, b, t)
+    m = m & (np.arange(t)[None, :] < n_frames[:, None])[..., None]  # (B, T, 22)
+    dist = np.linalg.norm(np.where(m[..., None], pred - target, 0.0), axis=-1)  # (B, T, 22)
+    if reduction == "frame":
+        per_frame = m.sum(-1)  # (B, T)
+        located = per_frame > 0  # (B, T) controlled frames
+        err = dist.sum(-1) / np.maximum(per_frame, 1)  # (B, T) e_{s,f}
+    elif reduction == "location":
+        located = m.reshape(b, -1)  # (B, T*22)
+        err = dist.reshape(b, -1)
+    else:
+        raise InputError(f"reduction must be 'frame' or 'location', got {reduction!r}")
+    count = located.sum(-1)  # (B,)
+    keep = count > 0
+    if not keep.any():
+        raise InputError("no sample has a controlled joint inside its length; nothing to measure")
+    located, err, count = located[keep], err[keep], count[keep]
+    out: dict[str, float] = {}
+    for cm, threshold in ((50, 0.5), (20, 0.2)):
+        ok = np.where(located, err <= threshold, True)  # uncontrolled locations never fail
+        out[f"traj_fail_{cm}cm"] = float((1.0 - ok.all(-1)).mean())
+        out[f"loc_fail_{cm}cm"] = float(((located & (err > threshold)).sum(-1) / count).mean())
+    out["avg_err"] = float(((err * located).sum(-1) / count).mean())
+    keys = ("traj_fail_50cm", "loc_fail_50cm", "avg_err", "traj_fail_20cm", "loc_fail_20cm")
+    return {k: out[k] for k in keys}
+
+
+def per_joint_errors(
+    pred_joints: ArrayLike, target_joints: ArrayLike, mask: ArrayLike, length: int | None = None
+) -> dict[str, dict[str, float]]:
+    """Per-joint control report of one motion: for each controlled joint, by name (`sk.JOINT_NAMES`).
+
+    Args:
+        pred_joints, target_joints: (T, 22, 3) metres.
+        mask: (T, 22) bool controlled entries.
+        length: valid frames (default T).
+
+    Returns:
+        {joint_name: {"frames": n controlled frames, "mean": mean L2 error (m), "max": max L2 error (m),
+        "share_over_50cm": fraction of its controlled frames with error > 0.5 m}}, joints in id order.
+    """
+    pred, target = _array(pred_joints, "pred_joints", 3), _array(target_joints, "target_joints", 3)
+    m = _bool_array(mask, "mask")
+    if pred.shape != target.shape or pred.shape[1:] != (sk.NUM_JOINTS, 3) or m.shape != pred.shape[:2]:
+        raise InputError(
+            f"need pred/target (T, {sk.NUM_JOINTS}, 3) and mask (T, {sk.NUM_JOINTS}); got {pred.shape}, "
+            f"{target.shape}, {m.shape}"
+        )
+    t = pred.shape[0]
+    n = t if length is None else int(_lengths([length], 1, t)[0])
+    m = m.copy()
+    m[n:] = False
+    dist = np.linalg.norm(pred - target, axis=-1)  # (T, 22)
+    report: dict[str, dict[str, float]] = {}
+    for j in np.flatnonzero(m.any(0)):
+        e = dist[m[:, j], j]
+        report[sk.JOINT_NAMES[j]] = {
+            "frames": int(e.size),
+            "mean": float(e.mean()),
+            "max": float(e.max()),
+            "share_over_50cm": float((e > 0.5).mean()),
+        }
+    return report
+
+
+# ============================================================================================================
+# Motion quality: foot skating, acceleration
+# ============================================================================================================
+
+
+def foot_skating_ratios(
+    joints: ArrayLike,
+    lengths: ArrayLike | list | None = None,
+    *,
+    fps: float = sk.FPS,
+    height: float = 0.05,
+    speed: float = 0.5,
+    window: int = 5,
+    trim_to_length: bool = True,
+) -> np.ndarray:
+    """Per-sample foot skating ratio (B,) of joints (B, T, 22, 3) (GMD `calculate_skating_ratio`).
+
+    For each foot (sk.LEFT_FOOT, sk.RIGHT_FOOT) and frame pair (t, t+1): horizontal speed
+    v_t = |Δ(x, z)| * fps (m/s); smoothed speed = `uniform_filter1d(v, size=window, mode="constant")` (zeros
+    beyond the ends); contact = height y < `height` at both t and t+1. The foot skates at t when in contact,
+    v_t > `speed` and the smoothed speed > `speed`. A frame pair skates when either foot does.
+
+    trim_to_length=True (ProgMoGen, and our default): each motion is cut to its length L first and the ratio
+    is skating pairs / (L - 1). trim_to_length=False (the authors' OmniControl/MaskControl code): the whole
+    padded tensor is measured and divided by T - 1 (195 for the 196-frame window), `lengths` ignored.
+    """
+    x = _joints(joints, "joints")
+    b, t = x.shape[:2]
+    if t < 2:
+        raise InputError(f"foot skating needs at least 2 frames, got {t}")
+    n = _lengths(lengths, b, t) if trim_to_length else np.full(b, t, dtype=np.int64)
+    if (n < 2).any():
+        raise InputError("foot skating needs lengths of at least 2 frames")
+    feet = x[:, :, list(sk.FEET)]  # (B, T, 2, 3)
+    valid = np.arange(t - 1)[None, :] < (n - 1)[:, None]  # (B, T-1) frame pairs inside the length
+    vel = np.linalg.norm(feet[:, 1:, :, [0, 2]] - feet[:, :-1, :, [0, 2]], axis=-1) * fps  # (B, T-1, 2)
+    vel = np.where(valid[..., None], vel, 0.0)  # zeros past the length == the trimmed filter's zero padding
+    vel_avg = uniform_filter1d(vel, size=window, axis=1, mode="constant", origin=0)
+    low = feet[..., 1] < height  # (B, T, 2)
+    contact = low[:, :-1] & low[:, 1:] & valid[..., None]  # (B, T-1, 2)
+    skating = (contact & (vel > speed) & (vel_avg > speed)).any(-1)  # (B, T-1)
+    return skating.sum(-1) / (n - 1)
+
+
+def foot_skating_ratio(joints: ArrayLike, lengths: ArrayLike | list | None = None, **options) -> float:
+    """Mean over samples of `foot_skating_ratios` (same arguments: the keyword `options` are its fps,
+    height, speed, window and trim_to_length)."""
+    return float(foot_skating_ratios(joints, lengths, **options).mean())
+
+
+def max_acceleration(
+    joints: ArrayLike, lengths: ArrayLike | list | None = None, *, fps: float | None = None
+) -> float:
+    """"Max Acc." of ProgMoGen (`get_jittor_stat(order=2, stat="max")`): joints (B, T, 22, 3) -> float.
+
+    Per sample, over its valid frames: a_t = x_{t+2} - 2 x_{t+1} + x_t (t = 0..L-3), |a_t|_2 per joint; the
+    max over frames and joints; then the mean over samples. Units m/frame^2 as in ProgMoGen (no fps scaling);
+    pass `fps` (e.g. 20) to get m/s^2 (multiplied by fps^2).
+    """
+    x = _joints(joints, "joints")
+    b, t = x.shape[:2]
+    n = _lengths(lengths, b, t)
+    if (n < 3).any():
+        raise InputError("max acceleration needs lengths of at least 3 frames")
+    acc = np.linalg.norm(x[:, 2:] - 2.0 * x[:, 1:-1] + x[:, :-2], axis=-1)  # (B, T-2, 22)
+    valid = np.arange(t - 2)[None, :] < (n - 2)[:, None]  # (B, T-2)
+    peak = np.where(valid[..., None], acc, 0.0).max(axis=(1, 2))  # (B,)
+    scale = 1.0 if fps is None else float(fps) ** 2
+    return float(peak.mean() * scale)
+
+
+# ============================================================================================================
+# HSI tasks (ProgMoGen, MaskControl Tab. 4)
+# ============================================================================================================
+
+HSI_TASKS = ("head_height", "overhead_barrier", "square")
+HEAD_HEIGHT_TOLERANCE = 0.05  # m; a head-height sample is unsuccessful if any keyframe is off by >= this
+BARRIER_HIGH = 1.5  # m; head above this at the first and last frames
+BARRIER_LOW = 0.5  # m; head below this at the middle frame
+SQUARE_HALF_SIZE = 1.0  # m; every joint inside |x| <= 1, |z| <= 1
+
+
+def _relu(x: np.ndarray) -> np.ndarray:
+    return np.maximum(x, 0.0)
+
+
+def _keyframes(n: np.ndarray) -> np.ndarray:
+    """(B, 3) frames {0, L//2, L-1} of each sample."""
+    return np.stack([np.zeros_like(n), n // 2, n - 1], axis=-1)
+
+
+def _head_height_errors(x: np.ndarray, n: np.ndarray, targets: ArrayLike | None) -> np.ndarray:
+    if targets is None:
+        raise InputError("the head_height task needs targets: (B, 3) head heights at frames 0, L//2, L-1")
+    goal = _array(targets, "targets")
+    if goal.shape != (x.shape[0], 3):
+        raise InputError(f"head_height targets must have shape ({x.shape[0]}, 3), got {goal.shape}")
+    rows = np.arange(x.shape[0])[:, None]
+    heads = x[rows, _keyframes(n), sk.HEAD, 1]  # (B, 3)
+    return np.abs(heads - goal)  # (B, 3)
+
+
+def hsi_constraint_error(
+    task: str,
+    joints: ArrayLike,
+    lengths: ArrayLike | list | None = None,
+    targets: ArrayLike | None = None,
+    *,
+    trim_to_length: bool = False,
+) -> np.ndarray:
+    """Per-sample constraint error (B,) of a ProgMoGen HSI task, metres; joints (B, T, 22, 3), L = lengths.
+
+    "head_height": mean over frames {0, L//2, L-1} of |y_head - target|; `targets` (B, 3) are the GT head
+        heights.
+    "overhead_barrier": (head + feet) / 2 with head = mean of relu(1.5 - y_head[0]), relu(1.5 - y_head[L-1]),
+        relu(y_head[L//2] - 0.5) and feet = mean over both feet of relu(y_foot[L//2]) (feet on the floor under
+        the bar).
+    "square": mean of relu(x - 1), relu(-1 - x), relu(z - 1), relu(-1 - z), each averaged over all joints and
+        frames. ProgMoGen averages over the full padded tensor (trim_to_length=False, the default); with
+        trim_to_length=True only frames < L count.
+    """
+    x = _joints(joints, "joints")
+    b, t = x.shape[:2]
+    n = _lengths(lengths, b, t)
+    if task == "head_height":
+        return _head_height_errors(x, n, targets).mean(-1)
+    if task == "overhead_barrier":
+        rows = np.arange(b)
+        head = x[:, :, sk.HEAD, 1]  # (B, T)
+        head_term = (
+            _relu(BARRIER_HIGH - head[rows, 0])
+            + _relu(BARRIER_HIGH - head[rows, n - 1])
+            + _relu(head[rows, n // 2] - BARRIER_LOW)
+        ) / 3.0
+        feet_term = _relu(x[rows, n // 2][:, list(sk.FEET), 1]).mean(-1)  # (B,)
+        return (head_term + feet_term) / 2.0
+    if task == "square":
+        h = SQUARE_HALF_SIZE
+        xz = x[..., [0, 2]]  # (B, T, 22, 2)
+        terms = _relu(xz - h) + _relu(-h - xz)  # (B, T, 22, 2); at most one of each pair is non-zero
+        if trim_to_length:
+            valid = (np.arange(t)[None, :] < n[:, None])[..., None, None]
+            per_sample = (terms * valid).sum(axis=(1, 2)) / (n[:, None] * sk.NUM_JOINTS)  # (B, 2)
+        else:
+            per_sample = terms.mean(axis=(1, 2))  # (B, 2)
+        return per_sample.sum(-1) / 4.0  # mean of the four hinge terms
+    raise InputError(f"unknown HSI task {task!r}; choose one of {', '.join(HSI_TASKS)}")
+
+
+def constraint_metrics(violations: ArrayLike, threshold: float = 0.0) -> dict[str, float]:
+    """Generic constraint summary of per-sample violations (B,): constraint_error = mean violation,
+    unsuccessful_rate = fraction of samples with violation > threshold."""
+    v = _array(violations, "violations").reshape(-1)
+    if v.size == 0:
+        raise InputError("constraint_metrics needs at least one sample")
+    return {"constraint_error": float(v.mean()), "unsuccessful_rate": float((v > threshold).mean())}
+
+
+def hsi_metrics(
+    task: str,
+    joints: ArrayLike,
+    lengths: ArrayLike | list | None = None,
+    targets: ArrayLike | None = None,
+    *,
+    trim_to_length: bool = False,
+) -> dict[str, float]:
+    """Constraint error and unsuccessful rate of an HSI task.
+
+    constraint_error: mean over samples of `hsi_constraint_error`.
+    unsuccessful_rate: "head_height": fraction of samples with any keyframe error >= 0.05 m (ProgMoGen).
+    The other tasks have no success script in ProgMoGen; ours counts a sample unsuccessful when its hinge
+    error is > 0 (the constraint is violated somewhere), i.e. `constraint_metrics(errors, threshold=0)`.
+    """
+    errors = hsi_constraint_error(task, joints, lengths, targets, trim_to_length=trim_to_length)
+    if task == "head_height":
+        x = _joints(joints, "joints")
+        per_key = _head_height_errors(x, _lengths(lengths, x.shape[0], x.shape[1]), targets)
+        return {
+            "constraint_error": float(errors.mean()),
+            "unsuccessful_rate": float((per_key >= HEAD_HEIGHT_TOLERANCE).any(-1).mean()),
+        }
+    return constraint_metrics(errors, threshold=0.0)
+
+
+# ============================================================================================================
+# Repeats
+# ============================================================================================================
+
+
+def confidence_interval(values: ArrayLike | list) -> tuple[np.ndarray | float, np.ndarray | float]:
+    """(mean, 1.96 * std / sqrt(R)) over R repeats along axis 0 of values (R, ...).
+
+    MoMask `get_metric_statistics`: np.std with ddof=0 (population std), R = number of repeats (20 in MoMask,
+    10 in MaskControl). Scalars are returned for 1-D input.
+    """
+    v = _array(values, "values")
+    if v.ndim == 0 or v.shape[0] == 0:
+        raise InputError("confidence_interval needs a non-empty sequence of repeats")
+    mean = v.mean(axis=0)
+    half = 1.96 * v.std(axis=0) / np.sqrt(v.shape[0])
+    if v.ndim == 1:
+        return float(mean), float(half)
+    return mean, half

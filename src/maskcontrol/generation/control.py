@@ -1,0 +1,268 @@
+"""Spatial control signals: (frame, joint, xyz) targets in the HumanML3D world frame, their files and validation.
+
+World frame: metres, Y up, floor at y = 0; the motion starts with the pelvis above the origin facing +Z.
+
+File formats
+  .json  {"length": 120, "targets": [{"joint": "right_wrist", "frame": 60, "position": [x, y, z],
+          "weight": 1.0}, ...]}          joint by name or id; weight optional (default 1)
+         A target may give "frames": [a, b, ...] with "positions": [[x,y,z], ...] for a path of one joint.
+  .npy   float array (T, 22, 3), NaN where a joint is free.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.errors import InputError
+
+MAX_SPEC_BYTES = 20 * 1024 * 1024  # refuse larger control files
+MAX_COORDINATE = 1000.0  # metres; anything larger is a unit mistake
+
+
+@dataclass
+class ControlSignal:
+    """Dense control of one motion: targets (T, 22, 3) metres, mask (T, 22) bool, weights (T, 22) float."""
+
+    targets: np.ndarray
+    mask: np.ndarray
+    weights: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.targets = np.asarray(self.targets, dtype=np.float32)
+        self.mask = np.asarray(self.mask, dtype=bool)
+        self.weights = np.asarray(self.weights, dtype=np.float32)
+        if self.targets.ndim != 3 or self.targets.shape[1:] != (sk.NUM_JOINTS, 3):
+            raise InputError(f"control targets must have shape (T, 22, 3), got {self.targets.shape}")
+        if self.mask.shape != self.targets.shape[:2] or self.weights.shape != self.targets.shape[:2]:
+            raise InputError("control mask and weights must have shape (T, 22)")
+        self.targets = np.where(self.mask[..., None], self.targets, 0.0).astype(np.float32)
+        if not np.isfinite(self.targets).all():
+            raise InputError("control targets contain NaN or infinite values")
+
+    @property
+    def length(self) -> int:
+        return int(self.targets.shape[0])
+
+    @property
+    def num_targets(self) -> int:
+        return int(self.mask.sum())
+
+    def controlled_joints(self) -> list[int]:
+        return [int(j) for j in np.flatnonzero(self.mask.any(axis=0))]
+
+    def as_dense(self, length: int | None = None) -> np.ndarray:
+        """Targets (length, 22, 3) with NaN where free, cropped or NaN-padded to `length`."""
+        dense = np.where(self.mask[..., None], self.targets, np.nan).astype(np.float32)
+        if length is None or length == self.length:
+            return dense
+        out = np.full((length, sk.NUM_JOINTS, 3), np.nan, dtype=np.float32)
+        out[: min(length, self.length)] = dense[:length]
+        return out
+
+    def padded(self, frames: int) -> ControlSignal:
+        """The same control over `frames` >= length frames (extra frames free)."""
+        if frames < self.length:
+            raise InputError(f"cannot pad a {self.length}-frame control to {frames} frames")
+        pad = frames - self.length
+        return ControlSignal(
+            np.pad(self.targets, ((0, pad), (0, 0), (0, 0))),
+            np.pad(self.mask, ((0, pad), (0, 0))),
+            np.pad(self.weights, ((0, pad), (0, 0))),
+        )
+
+    @classmethod
+    def empty(cls, length: int) -> ControlSignal:
+        shape = (length, sk.NUM_JOINTS)
+        return cls(np.zeros(shape + (3,)), np.zeros(shape, bool), np.zeros(shape))
+
+    @classmethod
+    def from_dense(cls, dense: np.ndarray, weights: np.ndarray | None = None) -> ControlSignal:
+        """From targets (T, 22, 3) with NaN where free (a joint is controlled when all 3 values are finite)."""
+        dense = np.asarray(dense, dtype=np.float64)
+        if dense.ndim != 3 or dense.shape[1:] != (sk.NUM_JOINTS, 3):
+            raise InputError(f"control array must have shape (T, 22, 3), got {dense.shape}")
+        if np.isinf(dense).any():
+            raise InputError("control array contains infinite values (use NaN for free joints)")
+        partial = np.isnan(dense).any(-1) & ~np.isnan(dense).all(-1)
+        if partial.any():
+            frame, joint = np.argwhere(partial)[0]
+            raise InputError(f"control target at frame {frame}, joint {sk.JOINT_NAMES[joint]} is partly NaN")
+        mask = np.isfinite(dense).all(-1)
+        if (np.abs(np.nan_to_num(dense)) > MAX_COORDINATE).any():
+            raise InputError(f"control targets must be within +-{MAX_COORDINATE:g} m")
+        w = mask.astype(np.float32) if weights is None else np.where(mask, weights, 0.0)
+        return cls(np.nan_to_num(dense, nan=0.0), mask, w)
+
+
+def _number(value, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InputError(f"{what} must be a number, got {value!r}"[:200])
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond the float range
+        raise InputError(f"{what} must be finite, got a number too large") from None
+    if not math.isfinite(number):
+        raise InputError(f"{what} must be finite, got {value!r}")
+    return number
+
+
+def _position(value, what: str) -> list[float]:
+    if not isinstance(value, list | tuple) or len(value) != 3:
+        raise InputError(f"{what} must be a list of 3 numbers [x, y, z]")
+    xyz = [_number(v, what) for v in value]
+    if max(abs(v) for v in xyz) > MAX_COORDINATE:
+        raise InputError(f"{what} must be within +-{MAX_COORDINATE:g} m (positions are in metres)")
+    return xyz
+
+
+def _is_integer(value) -> bool:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    return isinstance(value, int) or (math.isfinite(value) and float(value).is_integer())
+
+
+def _clip(number: int) -> str:
+    """An integer for a message: huge ones (user input) shortened."""
+    if abs(number) < 10**30:
+        return str(number)
+    return f"{float(number):.3g}" if abs(number) < 10**308 else "(huge)"
+
+
+def _frame(value, length: int, what: str) -> int:
+    if not _is_integer(value):
+        raise InputError(f"{what} must be an integer frame index, got {value!r}"[:200])
+    frame = int(value)
+    if not 0 <= frame < length:
+        raise InputError(f"{what} {_clip(frame)} is outside the motion (0..{length - 1})")
+    return frame
+
+
+def validate_length(length, *, min_frames: int = sk.MIN_FRAMES, max_frames: int = sk.MAX_FRAMES) -> int:
+    if not _is_integer(length):
+        raise InputError(f"length must be an integer number of frames, got {length!r}"[:200])
+    length = int(length)
+    if not min_frames <= length <= max_frames:
+        raise InputError(f"length {_clip(length)} is outside {min_frames}..{max_frames} frames")
+    return length
+
+
+def control_from_spec(spec: dict, *, length: int | None = None, max_frames: int = sk.MAX_FRAMES) -> ControlSignal:
+    """Build a ControlSignal from a parsed JSON spec (see the module docstring)."""
+    if not isinstance(spec, dict):
+        raise InputError("a control spec must be a JSON object with 'length' and 'targets'")
+    unknown = set(spec) - {"length", "targets", "text", "description"}
+    if unknown:
+        raise InputError(f"unknown control spec field(s): {', '.join(sorted(map(repr, unknown)))}"[:200])
+    if length is None:
+        if "length" not in spec:
+            raise InputError("control spec needs a 'length' (frames) or a --length")
+        length = spec["length"]
+    length = validate_length(length, max_frames=max_frames)
+    targets = spec.get("targets")
+    if not isinstance(targets, list):
+        raise InputError("control spec 'targets' must be a list")
+    dense = np.full((length, sk.NUM_JOINTS, 3), np.nan)
+    weights = np.zeros((length, sk.NUM_JOINTS), dtype=np.float32)
+    for i, target in enumerate(targets):
+        where = f"targets[{i}]"
+        if not isinstance(target, dict):
+            raise InputError(f"{where} must be an object with joint, frame and position")
+        extra = set(target) - {"joint", "frame", "position", "frames", "positions", "weight"}
+        if extra:
+            raise InputError(f"{where} has unknown field(s): {', '.join(sorted(map(repr, extra)))}"[:200])
+        if "joint" not in target:
+            raise InputError(f"{where} needs a 'joint'")
+        try:
+            joint = sk.joint_id(target["joint"])
+        except ValueError as error:
+            raise InputError(f"{where}: {error}") from None
+        weight = _number(target.get("weight", 1.0), f"{where}.weight")
+        if weight <= 0:
+            raise InputError(f"{where}.weight must be positive")
+        if "frames" in target or "positions" in target:
+            frames, positions = target.get("frames"), target.get("positions")
+            if not isinstance(frames, list) or not isinstance(positions, list) or len(frames) != len(positions):
+                raise InputError(f"{where}: 'frames' and 'positions' must be lists of the same length")
+            pairs = zip(frames, positions, strict=True)
+        else:
+            if "frame" not in target or "position" not in target:
+                raise InputError(f"{where} needs 'frame' and 'position'")
+            pairs = [(target["frame"], target["position"])]
+        for frame_value, position_value in pairs:
+            frame = _frame(frame_value, length, f"{where}.frame")
+            dense[frame, joint] = _position(position_value, f"{where}.position")
+            weights[frame, joint] = weight
+    signal = ControlSignal.from_dense(dense, weights)
+    return signal
+
+
+def load_control(path: str | Path, *, length: int | None = None, max_frames: int = sk.MAX_FRAMES) -> ControlSignal:
+    """Read a control file (.json spec or .npy (T, 22, 3) with NaN where free) and validate it."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"control file not found: {path}")
+    if path.stat().st_size > MAX_SPEC_BYTES:
+        raise InputError(f"control file {path} is larger than {MAX_SPEC_BYTES // (1024 * 1024)} MB")
+    suffix = path.suffix.lower()
+    if suffix == ".json":
+        try:
+            spec = json.loads(path.read_text(encoding="utf-8"))
+        except ValueError as error:  # JSONDecodeError, UnicodeDecodeError, an integer of > 4300 digits
+            message = " ".join(str(error).split())[:200]
+            raise InputError(f"control file {path} is not valid JSON: {message}") from None
+        except RecursionError:
+            raise InputError(f"control file {path} is nested too deeply") from None
+        signal = control_from_spec(spec, length=length, max_frames=max_frames)
+    elif suffix == ".npy":
+        from maskcontrol.motion.io import check_npy_header
+
+        try:
+            check_npy_header(path)  # a header that declares more data than the file holds is refused unread
+        except InputError as error:
+            raise InputError(f"cannot read control array {error}") from None
+        try:
+            dense = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError) as error:
+            raise InputError(f"cannot read control array {path}: {error}") from None
+        if not np.issubdtype(dense.dtype, np.number):
+            raise InputError(f"control array {path} must hold numbers, got dtype {dense.dtype}")
+        signal = ControlSignal.from_dense(dense)
+        validate_length(signal.length if length is None else length, max_frames=max_frames)
+        if length is not None:
+            signal = ControlSignal.from_dense(signal.as_dense(length))
+    else:
+        raise InputError(f"control file must be .json or .npy, got {path.name}")
+    if signal.num_targets == 0:
+        raise InputError(f"control file {path} has no targets")
+    return signal
+
+
+def control_to_spec(signal: ControlSignal) -> dict:
+    """The JSON spec of a signal (inverse of `control_from_spec`)."""
+    targets = []
+    for frame, joint in np.argwhere(signal.mask):
+        entry = {
+            "joint": sk.JOINT_NAMES[joint],
+            "frame": int(frame),
+            "position": [round(float(v), 6) for v in signal.targets[frame, joint]],
+        }
+        if signal.weights[frame, joint] != 1.0:
+            entry["weight"] = float(signal.weights[frame, joint])
+        targets.append(entry)
+    return {"length": signal.length, "targets": targets}
+
+
+def stack_controls(signals: list[ControlSignal], frames: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Batch tensors: targets (B, frames, 22, 3), mask (B, frames, 22) bool, weights (B, frames, 22)."""
+    padded = [s.padded(frames) for s in signals]
+    targets = torch.as_tensor(np.stack([s.targets for s in padded]))
+    mask = torch.as_tensor(np.stack([s.mask for s in padded]))
+    weights = torch.as_tensor(np.stack([s.weights for s in padded]))
+    return targets, mask, weights

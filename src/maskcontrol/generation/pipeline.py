@@ -1,0 +1,258 @@
+"""`MaskControlPipeline`: the one public way to generate (text, joint control, objectives), and its folders.
+
+    pipe = MaskControlPipeline.from_pretrained()            # the bundled model
+    out = pipe(["a person walks in a circle"], [120], control=[signal], seed=0)
+    out.joints  # (B, T, 22, 3) metres
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.models.checkpoint import load_component, save_component
+from maskcontrol.generation.control import ControlSignal, stack_controls
+from maskcontrol.models.control_branch import ControlBranch
+from maskcontrol.errors import InputError
+from maskcontrol.motion.features import Normalizer
+from maskcontrol.generation.guidance import OptimizationSchedule
+from maskcontrol.generation.generate import ControlTensors, MotionModels, Objective, SamplingConfig, generate_motion
+from maskcontrol.training.stages import NORMALIZER_FILE, PIPELINE_FILE, read_pipeline_info, write_pipeline_info
+from maskcontrol.models.text_encoders import load_text_encoder
+from maskcontrol.models.tokenizer import MotionTokenizer
+from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
+
+MAX_TEXT_CHARS = 2000  # longer prompts are refused (the encoder truncates at 256 tokens anyway)
+
+
+def default_model_dir() -> Path:
+    """The bundled model shipped inside the package."""
+    return Path(str(resources.files("maskcontrol") / "pretrained" / "default"))
+
+
+@dataclass
+class MotionOutput:
+    texts: list[str]
+    lengths: list[int]  # frames
+    features: np.ndarray  # (B, T, 263) de-normalised, zero after each length
+    joints: np.ndarray  # (B, T, 22, 3) metres, zero after each length
+    codes: np.ndarray  # (B, N, Q)
+
+    def motion(self, i: int) -> np.ndarray:
+        """Joints (length_i, 22, 3) of sample i."""
+        return self.joints[i, : self.lengths[i]]
+
+
+def validate_texts(texts: Sequence[str]) -> list[str]:
+    if isinstance(texts, str):
+        texts = [texts]
+    out = []
+    for text in texts:
+        if not isinstance(text, str) or not text.strip():
+            raise InputError("a text prompt must be a non-empty string")
+        if len(text) > MAX_TEXT_CHARS:
+            raise InputError(f"a text prompt must be at most {MAX_TEXT_CHARS} characters, got {len(text)}")
+        check_text_characters(text, "a text prompt")
+        out.append(text.strip())
+    return out
+
+
+def check_text_characters(text: str, what: str = "a text prompt") -> None:
+    """InputError for control characters (other than tab / newline / carriage return) and for lone surrogates
+    (undecodable bytes on the command line). Any other Unicode text (accents, CJK, emoji) is fine."""
+    for index, char in enumerate(text):
+        code = ord(char)
+        if 0xD800 <= code <= 0xDFFF:
+            raise InputError(f"{what} is not valid UTF-8 (an undecodable byte at character {index})")
+        if (code < 0x20 and char not in "\t\n\r") or 0x7F <= code <= 0x9F:
+            raise InputError(f"{what} contains the control character U+{code:04X} at character {index}")
+
+
+def validate_lengths(lengths: Sequence[int], count: int) -> list[int]:
+    if isinstance(lengths, int | np.integer):
+        lengths = [int(lengths)] * count
+    lengths = list(lengths)
+    if len(lengths) != count:
+        raise InputError(f"got {count} prompts but {len(lengths)} lengths")
+    out = []
+    for length in lengths:
+        if isinstance(length, bool) or not isinstance(length, int | np.integer):
+            raise InputError(f"length must be an integer number of frames, got {length!r}")
+        if not sk.MIN_FRAMES <= int(length) <= sk.MAX_FRAMES:
+            raise InputError(f"length {length} is outside {sk.MIN_FRAMES}..{sk.MAX_FRAMES} frames")
+        out.append(int(length) // sk.UNIT_LENGTH * sk.UNIT_LENGTH)
+    return out
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """A torch device that exists here: InputError for an unknown name or an absent GPU."""
+    try:
+        device = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise InputError(f"unknown device {str(device)[:40]!r}; use cpu, cuda or cuda:N") from None
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise InputError(f"device {str(device)!r} asked for, but no CUDA GPU is available here; use cpu")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise InputError(f"device {str(device)!r}: only {torch.cuda.device_count()} CUDA GPU(s) here")
+    elif device.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise InputError("device 'mps' asked for, but MPS is not available here; use cpu")
+    elif device.type != "cpu":
+        raise InputError(f"unsupported device {str(device)!r}; use cpu, cuda or cuda:N")
+    return device
+
+
+class MaskControlPipeline:
+    """Tokenizer + base/residual transformers + optional control branch + text encoder + normaliser."""
+
+    def __init__(
+        self,
+        tokenizer: MotionTokenizer,
+        transformer: MaskedTransformer,
+        residual: ResidualTransformer | None,
+        normalizer: Normalizer,
+        *,
+        control_branch: ControlBranch | None = None,
+        text_encoder: str = "minilm",
+        device: str | torch.device = "cpu",
+    ):
+        self.tokenizer = tokenizer
+        self.transformer = transformer
+        self.residual = residual
+        self.control_branch = control_branch
+        self.normalizer = normalizer
+        self.text_encoder_spec = text_encoder
+        self._text_encoder = None
+        self.device = torch.device(device)
+        for module in self._modules():
+            module.eval().to(self.device)
+            for p in module.parameters():
+                p.requires_grad_(False)
+
+    def _modules(self) -> list[nn.Module]:
+        return [m for m in (self.tokenizer, self.transformer, self.residual, self.control_branch) if m is not None]
+
+    @property
+    def text_encoder(self):
+        if self._text_encoder is None:
+            self._text_encoder = load_text_encoder(self.text_encoder_spec).to(self.device)
+        return self._text_encoder
+
+    # ---------------------------------------------------------------------------------------------- files
+
+    @classmethod
+    def from_pretrained(cls, model_dir: str | Path | None = None, *, device: str | torch.device = "cpu",
+                        text_encoder: str | None = None) -> MaskControlPipeline:
+        """Load a model folder (default: the bundled model). Components that are absent stay None
+        (residual, control); tokenizer and transformer are required."""
+        model_dir = Path(model_dir) if model_dir is not None else default_model_dir()
+        device = resolve_device(device)
+        if not model_dir.is_dir():
+            raise InputError(f"model folder not found: {model_dir}")
+        info = read_pipeline_info(model_dir)
+        if not isinstance(info, dict) or not isinstance(info.get("text_encoder", "minilm"), str):
+            raise InputError(f"{model_dir / PIPELINE_FILE} must be an object with a text_encoder name")
+        normalizer = Normalizer.load(model_dir / NORMALIZER_FILE) if (model_dir / NORMALIZER_FILE).is_file() else None
+        if normalizer is None:
+            raise InputError(f"{model_dir / NORMALIZER_FILE} not found")
+        for required in ("tokenizer", "transformer"):
+            if not (model_dir / required).is_dir():
+                raise InputError(f"model folder {model_dir} has no {required}/ (train it first)")
+        tokenizer = load_component(MotionTokenizer, model_dir / "tokenizer")
+        transformer = load_component(MaskedTransformer, model_dir / "transformer")
+        residual = load_component(ResidualTransformer, model_dir / "residual") if (model_dir / "residual").is_dir() else None
+        control = load_component(ControlBranch, model_dir / "control") if (model_dir / "control").is_dir() else None
+        return cls(tokenizer, transformer, residual, normalizer, control_branch=control,
+                   text_encoder=text_encoder or info.get("text_encoder", "minilm"), device=device)
+
+    def save_pretrained(self, model_dir: str | Path, *, dtype: torch.dtype | None = None) -> None:
+        """Write the pipeline folder; `dtype=torch.float16` stores weights in half precision (loaded as fp32)."""
+        model_dir = Path(model_dir)
+        model_dir.mkdir(parents=True, exist_ok=True)
+        self.normalizer.save(model_dir / NORMALIZER_FILE)
+        write_pipeline_info(model_dir, {"format": 1, "text_encoder": self.text_encoder_spec})
+        save_component(self.tokenizer, self.tokenizer.config, model_dir / "tokenizer", dtype=dtype)
+        save_component(self.transformer, self.transformer.config, model_dir / "transformer", dtype=dtype)
+        if self.residual is not None:
+            save_component(self.residual, self.residual.config, model_dir / "residual", dtype=dtype)
+        if self.control_branch is not None:
+            save_component(self.control_branch, self.control_branch.config, model_dir / "control", dtype=dtype)
+
+    # ---------------------------------------------------------------------------------------------- generation
+
+    @property
+    def models(self) -> MotionModels:
+        return MotionModels(self.tokenizer, self.transformer, self.residual, self.normalizer, self.control_branch)
+
+    def encode_text(self, texts: list[str]) -> Tensor:
+        return self.text_encoder.encode(texts).to(self.device)  # (B, C)
+
+    def __call__(
+        self,
+        texts: Sequence[str] | str,
+        lengths: Sequence[int] | int,
+        *,
+        control: Sequence[ControlSignal | None] | ControlSignal | None = None,
+        objective: Objective | None = None,
+        schedule: OptimizationSchedule | str = "fast",
+        sampling: SamplingConfig | None = None,
+        use_control_branch: bool = True,
+        seed: int | None = None,
+    ) -> MotionOutput:
+        """Generate one motion per text. lengths: frames per text (40..196, rounded down to a multiple of 4).
+
+        control: one ControlSignal per text (or one for all, or None); its length must match the text's.
+        objective: a differentiable (joints (B, T, 22, 3), lengths (B,)) -> (B,) loss (see `objectives`).
+        """
+        texts = validate_texts(texts)
+        lengths = validate_lengths(lengths, len(texts))
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
+                                 or not -(2**63) <= int(seed) < 2**63):
+            raise InputError(f"seed must be an integer in -2**63..2**63-1, got {str(seed)[:40]}")
+        controls = self._controls(control, lengths)
+        generator = torch.Generator(device=self.device)
+        generator.manual_seed(int(seed) if seed is not None else int(torch.randint(2**31, (1,))))
+        frames = max(lengths)
+        control_tensors = None
+        if any(c is not None for c in controls):
+            signals = [c if c is not None else ControlSignal.empty(n) for c, n in zip(controls, lengths, strict=True)]
+            targets, mask, weights = stack_controls(signals, frames)
+            control_tensors = ControlTensors(targets, mask, weights)
+        result = generate_motion(
+            self.models, self.encode_text(texts), torch.tensor(lengths, device=self.device),
+            control=control_tensors, objective=objective, sampling=sampling, schedule=schedule,
+            use_control_branch=use_control_branch, generator=generator,
+        )
+        return MotionOutput(texts, lengths, result.features.cpu().numpy(), result.joints.cpu().numpy(),
+                            result.codes.cpu().numpy())
+
+    @staticmethod
+    def _controls(control, lengths: list[int]) -> list[ControlSignal | None]:
+        if control is None:
+            return [None] * len(lengths)
+        if isinstance(control, ControlSignal):
+            control = [control] * len(lengths)
+        control = list(control)
+        if len(control) != len(lengths):
+            raise InputError(f"got {len(lengths)} prompts but {len(control)} control signals")
+        out = []
+        for signal, length in zip(control, lengths, strict=True):
+            if signal is None:
+                out.append(None)
+                continue
+            if signal.length < length:
+                signal = signal.padded(length)
+            elif signal.length > length:
+                if signal.mask[length:].any():
+                    raise InputError(f"control targets beyond frame {length - 1} of a {length}-frame motion")
+                signal = ControlSignal(signal.targets[:length], signal.mask[:length], signal.weights[:length])
+            out.append(signal)
+        return out

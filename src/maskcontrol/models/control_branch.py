@@ -1,0 +1,177 @@
+"""The Logits Regularizer: a ControlNet-style trainable copy of the base transformer's layers.
+
+A control encoder (1-D convs, 4x down to the token rate) reads, for every controllable joint, the target, the
+residual (target - the motion decoded from the current tokens) and an explicit mask channel, so a target at the
+origin is never confused with "no target". Its output enters the copied layers through a zero-initialised
+linear; each copied layer's output enters the frozen base layer of the same depth through another zero-initialised
+linear. At initialisation the controlled model's logits are therefore exactly the base model's.
+
+Unlike the authors' code (which also feeds the control embedding to the frozen branch), the frozen branch sees
+only its own input, as in the paper's Fig. 2(c) and in ControlNet.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.models.config import TokenizerConfig, TransformerConfig, _Config
+from maskcontrol.models.tokenizer import Encoder
+from maskcontrol.models.transformer import MaskedTransformer
+
+CHANNELS_PER_JOINT = 7  # target xyz, residual xyz, mask
+
+
+@dataclass(frozen=True)
+class ControlConfig(_Config):
+    """Architecture of the control branch (its transformer layers copy the base transformer's config)."""
+
+    transformer: TransformerConfig  # the base transformer it attaches to
+    joints: tuple[int, ...] = sk.ALL_JOINTS  # controllable joints (input channels), any of the 22
+    encoder_width: int = 256  # conv channels of the control encoder
+    encoder_depth: int = 2  # dilated ResNet blocks per resolution level of the control encoder
+    encoder_dropout: float = 0.1  # dropout inside the control encoder
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "joints", tuple(int(j) for j in self.joints))
+        if not self.joints or len(set(self.joints)) != len(self.joints):
+            raise ValueError("joints must be a non-empty list of distinct joint ids")
+        if not all(0 <= j < sk.NUM_JOINTS for j in self.joints):
+            raise ValueError(f"joint ids must be in 0..{sk.NUM_JOINTS - 1}")
+        if self.encoder_width <= 0 or self.encoder_depth <= 0:
+            raise ValueError("encoder_width and encoder_depth must be positive")
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ControlConfig:
+        data = dict(data)
+        data["transformer"] = TransformerConfig.from_dict(data["transformer"])
+        data["joints"] = tuple(data.get("joints", sk.ALL_JOINTS))
+        return cls(**data)
+
+
+def _zero_linear(dim: int) -> nn.Linear:
+    layer = nn.Linear(dim, dim)
+    nn.init.zeros_(layer.weight)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+def control_input(targets: Tensor, mask: Tensor, current: Tensor, joints: Sequence[int]) -> Tensor:
+    """The control encoder's input (B, T, 7 J) for the controllable `joints`.
+
+    targets: (B, T, 22, 3) metres; mask: (B, T, 22) bool; current: (B, T, 22, 3) joints decoded from the current
+    tokens. Per joint: [target * m, (target - current) * m, m].
+    """
+    index = torch.as_tensor(list(joints), device=targets.device)
+    m = mask[:, :, index].to(targets.dtype)[..., None]  # (B, T, J, 1)
+    target = targets[:, :, index] * m
+    residual = (targets[:, :, index] - current[:, :, index]) * m
+    return torch.cat([target, residual, m], dim=-1).flatten(2)  # (B, T, 7 J)
+
+
+class ControlBranch(nn.Module):
+    """Trainable copy of a `MaskedTransformer`'s layers, fed by a control encoder, joined by zero linears."""
+
+    config_class = ControlConfig
+
+    def __init__(self, config: ControlConfig, base: MaskedTransformer | None = None):
+        super().__init__()
+        self.config = config
+        d = config.transformer.latent_dim
+        encoder_config = TokenizerConfig(
+            feature_dim=len(config.joints) * CHANNELS_PER_JOINT,
+            width=config.encoder_width,
+            depth=config.encoder_depth,
+            code_dim=d,
+            dropout=config.encoder_dropout,
+            pos_loss_weight=0.0,
+        )
+        self.encoder = Encoder(encoder_config)  # (B, T, 7 J) -> (B, d, T / 4)
+        self.input_zero = _zero_linear(d)
+        if base is not None:
+            self.layers = copy.deepcopy(base.layers)  # start from the base weights (ControlNet)
+        else:
+            self.layers = MaskedTransformer(config.transformer).layers
+        self.layer_zero = nn.ModuleList(_zero_linear(d) for _ in self.layers)
+
+    def encode(self, signal: Tensor) -> Tensor:
+        """The control encoder's contribution (B, N, D) to the motion positions, from a signal (B, 4 N, 7 J)."""
+        return self.input_zero(self.encoder(signal).transpose(1, 2))  # (B, N, D)
+
+    def forward(
+        self,
+        base: MaskedTransformer,
+        ids: Tensor,
+        cond: Tensor,
+        lengths: Tensor | Sequence[int] | None,
+        signal: Tensor | None = None,
+        *,
+        force_uncond: bool = False,
+        encoded: Tensor | None = None,
+    ) -> list[Tensor]:
+        """Per-layer offsets (each (B, N + 1, D)) for `base.forward(..., layer_offsets=...)`.
+
+        signal: (B, 4 N, 7 J) from `control_input`; or `encoded` = `self.encode(signal)` (B, N, D), computed once
+        and reused (both CFG passes of a sampling step see the same signal).
+        """
+        if encoded is None:
+            if signal is None:
+                raise ValueError("give the control signal or its encoding")
+            encoded = self.encode(signal)
+        x = base.embed(ids, cond, force_uncond=force_uncond)  # (B, N + 1, D)
+        if encoded.shape[1] != ids.shape[1]:
+            raise ValueError(f"control signal gives {encoded.shape[1]} tokens, ids have {ids.shape[1]}")
+        h = torch.cat([x[:, :1], x[:, 1:] + encoded], dim=1)
+        key_padding_mask = base.padding_mask(ids, lengths)
+        offsets = []
+        for layer, zero in zip(self.layers, self.layer_zero, strict=True):
+            h = layer(h, src_key_padding_mask=key_padding_mask)
+            offsets.append(zero(h))
+        return offsets
+
+
+class ControlledTransformer(nn.Module):
+    """Base transformer + control branch behind the base's forward signature, for the one sampling loop.
+
+    `set_signal` gives the control encoder input used by every following forward (both CFG passes).
+    """
+
+    def __init__(self, base: MaskedTransformer, branch: ControlBranch):
+        super().__init__()
+        self.base = base
+        self.branch = branch
+        self.encoded: Tensor | None = None  # the control encoding of the current signal (B, N, D)
+
+    @property
+    def config(self) -> TransformerConfig:
+        return self.base.config
+
+    @property
+    def num_codes(self) -> int:
+        return self.base.num_codes
+
+    @property
+    def mask_id(self) -> int:
+        return self.base.mask_id
+
+    @property
+    def pad_id(self) -> int:
+        return self.base.pad_id
+
+    def set_signal(self, signal: Tensor | None) -> None:
+        """Use `signal` (B, 4 N, 7 J) from now on; it is encoded here, once, not in every forward."""
+        self.encoded = None if signal is None else self.branch.encode(signal)  # (B, N, D)
+
+    def forward(self, ids: Tensor, cond: Tensor, lengths=None, *, force_uncond: bool = False) -> Tensor:
+        if self.encoded is None:
+            return self.base(ids, cond, lengths, force_uncond=force_uncond)
+        encoded = self.encoded
+        if ids.shape[0] != encoded.shape[0]:  # the doubled batch of classifier-free guidance: [cond; uncond]
+            encoded = encoded.repeat(ids.shape[0] // encoded.shape[0], 1, 1)
+        offsets = self.branch(self.base, ids, cond, lengths, force_uncond=force_uncond, encoded=encoded)
+        return self.base(ids, cond, lengths, layer_offsets=offsets, force_uncond=force_uncond)

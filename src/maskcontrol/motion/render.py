@@ -1,0 +1,804 @@
+"""Pictures of joint motions: an animated 3D stick figure (mp4 or gif) and a top-view plot (png).
+
+Both draw on matplotlib's Agg canvas directly, with no pyplot and no display. The animation does not use
+matplotlib's 3D axes (about 75 ms a frame): it projects the 3D points through its own perspective camera onto
+plain 2D axes, creates every artist once, only sets their data each frame, draws what never changes once
+into a background, and streams the pixels to the writer. A 196-frame clip at 480 x 480 takes about two
+seconds.
+
+Coordinates are the HumanML3D world frame: metres, Y up, floor at y = 0, the body starting at the origin
+facing +Z with its left side towards +X. Overlays use the same frame:
+
+- targets: a (T, 22, 3) array in the control-signal format, NaN where a joint is free. A point counts as a
+  target where all three of its coordinates are finite.
+- obstacles: dicts ``{"type": "sphere", "center": [x, y, z], "radius": r}`` or
+  ``{"type": "box", "min": [x, y, z], "max": [x, y, z]}``.
+- regions: polygons on the floor, each a list of at least three ``[x, z]`` points.
+"""
+
+from __future__ import annotations
+
+import numbers
+import os
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import imageio.v2 as imageio
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Polygon, Rectangle
+from PIL import Image
+
+from maskcontrol.motion import skeleton
+from maskcontrol.errors import InputError
+from maskcontrol.files import atomic_output
+
+# One colour per kinematic chain, in the order of skeleton.KINEMATIC_CHAINS: the body's left in blues, its
+# right in reds and oranges, so a mirrored motion is easy to spot.
+CHAIN_NAMES: tuple[str, ...] = ("right_leg", "left_leg", "spine", "right_arm", "left_arm")
+CHAIN_COLOURS: dict[str, str] = {
+    "right_leg": "#d62728",
+    "left_leg": "#1f77b4",
+    "spine": "#333333",
+    "right_arm": "#ff7f0e",
+    "left_arm": "#17becf",
+}
+FLOOR_COLOUR = "#cfcfcf"
+TRAIL_COLOUR = "#8c564b"
+TARGET_COLOUR = "#9467bd"
+OBSTACLE_COLOUR = "#7f7f7f"
+REGION_COLOUR = "#2ca02c"
+TEXT_COLOUR = "#333333"
+# Joint colours of the top view, assigned in the order the joints are plotted.
+TRAJECTORY_COLOURS: tuple[str, ...] = (
+    "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd",
+    "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f",
+)
+
+ANIMATION_SUFFIXES = (".mp4", ".gif")
+CAMERA_MODES = ("follow", "fixed")
+TOP_VIEW_SUFFIXES = (".png", ".pdf", ".svg")
+
+GRID_SPACING = 0.5  # metres between floor grid lines
+FLOOR_MARGIN = 0.5  # metres of floor shown beyond the motion and its overlays
+MIN_FLOOR_HALF_SIZE = 1.0  # metres; a motion in place still stands on a 2 m x 2 m floor
+CAMERA_AZIMUTH_DEG = 40.0  # from +Z (the body's front) towards +X (its left): a front-left view
+CAMERA_ELEVATION_DEG = 22.0  # above the horizon
+CAMERA_DISTANCE_FACTOR = 2.5  # "fixed" camera distance in scene radii: the larger, the weaker the perspective
+FOLLOW_CAMERA_DISTANCE = 6.0  # metres from the "follow" camera to the point it looks at
+FOLLOW_LOOK_AT_HEIGHT = 0.9  # metres above the floor, about the pelvis
+FOLLOW_FLOOR_HALF_SIZE = 3.0  # metres of floor drawn around the look-at point in "follow" mode
+FOLLOW_FRAMED_HALF_SIZE = 1.1  # metres; "follow" frames a box this wide around the look-at point, 2.1 m high
+FOLLOW_SMOOTHING_S = 0.5  # seconds; Gaussian sigma of the pelvis path the "follow" camera tracks
+NEAR_PLANE = 0.2  # metres; geometry closer to the camera than this is cut off
+# Drawing order of the animation: floor 0, regions 1, trail 3, faint targets 4, body 10..15, target links and
+# rings 20..21, text 30; an obstacle goes behind the body or in front of it, by the depth of its centre.
+OBSTACLE_BEHIND_ZORDER = 2
+OBSTACLE_IN_FRONT_ZORDER = 18
+MACRO_BLOCK = 16  # video frames are a multiple of this many pixels (H.264 block size)
+MP4_QUALITY = 6  # imageio-ffmpeg quality, 0..10 (6 is x264 crf 20)
+MP4_PRESET = "veryfast"  # x264 speed preset: about twice as fast as the default, files a little larger
+
+
+@dataclass(frozen=True)
+class _Sphere:
+    center: np.ndarray  # (3,) metres
+    radius: float  # metres
+
+
+@dataclass(frozen=True)
+class _Box:
+    low: np.ndarray  # (3,) minimum corner, metres
+    high: np.ndarray  # (3,) maximum corner, metres
+
+
+@dataclass(frozen=True)
+class _Camera:
+    """A pinhole camera; `project` maps world points to image-plane coordinates (x right, y up)."""
+
+    eye: np.ndarray  # (3,) camera position, metres
+    axes: np.ndarray  # (3, 3) rows: image right, image up, viewing direction, in world coordinates
+
+    @classmethod
+    def looking_at(
+        cls, centre: np.ndarray, distance: float, azimuth_deg: float = CAMERA_AZIMUTH_DEG,
+        elevation_deg: float = CAMERA_ELEVATION_DEG,
+    ) -> _Camera:
+        """A camera `distance` metres from `centre`, looking at it from the given direction."""
+        azimuth, elevation = np.radians(azimuth_deg), np.radians(elevation_deg)
+        towards_eye = np.array(
+            [np.sin(azimuth) * np.cos(elevation), np.sin(elevation), np.cos(azimuth) * np.cos(elevation)]
+        )
+        forward = -towards_eye
+        right = np.cross(forward, [0.0, 1.0, 0.0])
+        right /= np.linalg.norm(right)
+        up = np.cross(right, forward)
+        return cls(eye=centre + distance * towards_eye, axes=np.stack([right, up, forward]))
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(..., 3) world points -> (..., 2) image coordinates and (...) depths along the view direction."""
+        local = (np.asarray(points, dtype=np.float64) - self.eye) @ self.axes.T  # (..., 3)
+        depth = local[..., 2]
+        return local[..., :2] / depth[..., None], depth
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Input validation
+
+
+def _as_float_array(values: Any) -> np.ndarray:
+    """A float64 copy of an array-like; torch tensors (with grad, on any device) are detached first."""
+    if hasattr(values, "detach"):
+        values = values.detach().cpu().numpy()
+    return np.array(values, dtype=np.float64)
+
+
+def _as_joints(joints: Any) -> np.ndarray:
+    try:
+        array = _as_float_array(joints)
+    except (TypeError, ValueError) as error:
+        raise InputError(f"joints must be a numeric array of shape (T, 22, 3): {error}") from None
+    if array.ndim != 3 or array.shape[1:] != (skeleton.NUM_JOINTS, 3):
+        raise InputError(f"joints must have shape (T, {skeleton.NUM_JOINTS}, 3), got {array.shape}")
+    if array.shape[0] < 1:
+        raise InputError("joints must hold at least one frame, got 0")
+    finite = np.isfinite(array).all(axis=(1, 2))
+    if not finite.all():
+        raise InputError(f"joints must be finite; frame {int(np.argmin(finite))} holds NaN or inf")
+    return array
+
+
+def _as_targets(targets: Any, num_frames: int) -> np.ndarray | None:
+    """Validated targets (T, 22, 3) with every coordinate of a free point set to NaN, or None."""
+    if targets is None:
+        return None
+    try:
+        array = _as_float_array(targets)
+    except (TypeError, ValueError) as error:
+        raise InputError(f"targets must be a numeric array of shape (T, 22, 3): {error}") from None
+    expected = (num_frames, skeleton.NUM_JOINTS, 3)
+    if array.shape != expected:
+        raise InputError(f"targets must have the shape of the joints {expected}, got {array.shape}")
+    if np.isinf(array).any():
+        raise InputError("targets must be finite or NaN (NaN marks a free joint); they hold inf")
+    array[~np.isfinite(array).all(axis=-1)] = np.nan
+    return array
+
+
+def _is_positive_number(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and 0 < value < np.inf
+
+
+def _as_point(value: Any, what: str, size: int) -> np.ndarray:
+    try:
+        point = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        point = None
+    if point is None or point.shape != (size,) or not np.isfinite(point).all():
+        raise InputError(f"{what} must be {size} finite numbers, got {value!r}")
+    return point
+
+
+def _as_obstacles(obstacles: Sequence[dict[str, Any]] | None) -> list[_Sphere | _Box]:
+    parsed: list[_Sphere | _Box] = []
+    for i, obstacle in enumerate(obstacles or ()):
+        kind = obstacle.get("type") if isinstance(obstacle, dict) else None
+        if kind == "sphere":
+            center = _as_point(obstacle.get("center"), f"obstacle {i}: the sphere's center", 3)
+            radius = obstacle.get("radius")
+            if not _is_positive_number(radius):
+                raise InputError(f"obstacle {i}: the sphere's radius must be positive, got {radius!r}")
+            parsed.append(_Sphere(center=center, radius=float(radius)))
+        elif kind == "box":
+            low = _as_point(obstacle.get("min"), f"obstacle {i}: the box's min corner", 3)
+            high = _as_point(obstacle.get("max"), f"obstacle {i}: the box's max corner", 3)
+            if (low > high).any():
+                raise InputError(
+                    f"obstacle {i}: the box's min corner {low.tolist()} exceeds its max {high.tolist()}"
+                )
+            parsed.append(_Box(low=low, high=high))
+        else:
+            raise InputError(
+                f"obstacle {i} must be a dict of type 'sphere' (center, radius) or 'box' (min, max), "
+                f"got {obstacle!r}"
+            )
+    return parsed
+
+
+def _as_regions(regions: Sequence[Sequence[Sequence[float]]] | None) -> list[np.ndarray]:
+    """Validated floor polygons, each (N, 2) as [x, z] with N >= 3."""
+    parsed = []
+    for i, region in enumerate(regions or ()):
+        try:
+            polygon = np.asarray(region, dtype=np.float64)
+        except (TypeError, ValueError):
+            polygon = None
+        if polygon is None or polygon.ndim != 2 or polygon.shape[1] != 2 or len(polygon) < 3:
+            raise InputError(f"region {i} must be a list of at least three [x, z] points")
+        if not np.isfinite(polygon).all():
+            raise InputError(f"region {i} must hold finite coordinates")
+        parsed.append(polygon)
+    return parsed
+
+
+def _as_output_path(path: str | os.PathLike[str], suffixes: tuple[str, ...]) -> Path:
+    output = Path(path)
+    if output.suffix.lower() not in suffixes:
+        raise InputError(f"output file {str(output)!r} must end in one of {', '.join(suffixes)}")
+    if output.is_dir():
+        raise InputError(f"output path {str(output)!r} is a folder")
+    return output
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Geometry: overlays as 3D points and segments, the floor, the camera path
+
+
+def _sphere_segments(sphere: _Sphere, points_per_circle: int = 49) -> np.ndarray:
+    """Three great circles (one horizontal, two vertical) of a sphere as segments, (3 * (P - 1), 2, 3)."""
+    angle = np.linspace(0.0, 2.0 * np.pi, points_per_circle)
+    cos, sin, zero = np.cos(angle), np.sin(angle), np.zeros_like(angle)
+    unit = np.stack(
+        [np.stack([cos, zero, sin], -1), np.stack([cos, sin, zero], -1), np.stack([zero, sin, cos], -1)]
+    )
+    circles = sphere.center + sphere.radius * unit  # (3, P, 3)
+    return np.stack([circles[:, :-1], circles[:, 1:]], 2).reshape(-1, 2, 3)
+
+
+def _box_segments(box: _Box) -> np.ndarray:
+    """The 12 edges of a box, (12, 2, 3)."""
+    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=np.float64)
+    corners = box.low + corners * (box.high - box.low)  # (8, 3), corner index = 4x + 2y + z
+    pairs = [(a, a | bit) for a in range(8) for bit in (1, 2, 4) if not a & bit]
+    return np.stack([corners[[a, b]] for a, b in pairs])
+
+
+def _on_floor(xz: np.ndarray) -> np.ndarray:
+    """(..., 2) floor points [x, z] -> (..., 3) world points at y = 0."""
+    return np.stack([xz[..., 0], np.zeros(xz.shape[:-1]), xz[..., 1]], -1)
+
+
+def _overlay_points(
+    targets: np.ndarray | None, obstacles: list[_Sphere | _Box], regions: list[np.ndarray]
+) -> np.ndarray:
+    """Every 3D point the overlays reach, (N, 3), for framing the view."""
+    points = [np.zeros((0, 3))]
+    if targets is not None:
+        points.append(targets[np.isfinite(targets).all(-1)])
+    for obstacle in obstacles:
+        if isinstance(obstacle, _Sphere):
+            points.append(obstacle.center + obstacle.radius * np.vstack([np.eye(3), -np.eye(3)]))
+        else:
+            points.append(_box_segments(obstacle).reshape(-1, 3))
+    points.extend(_on_floor(polygon) for polygon in regions)
+    return np.concatenate(points)
+
+
+def _floor_extent(points: np.ndarray) -> np.ndarray:
+    """[x_min, x_max, z_min, z_max] of a floor covering the (N, 3) points' footprint, snapped to the grid."""
+    low = points[:, [0, 2]].min(0) - FLOOR_MARGIN
+    high = points[:, [0, 2]].max(0) + FLOOR_MARGIN
+    centre, half = (low + high) / 2, np.maximum((high - low) / 2, MIN_FLOOR_HALF_SIZE)
+    low = np.floor((centre - half) / GRID_SPACING) * GRID_SPACING
+    high = np.ceil((centre + half) / GRID_SPACING) * GRID_SPACING
+    return np.array([low[0], high[0], low[1], high[1]])
+
+
+def _floor_grid(window: np.ndarray) -> np.ndarray:
+    """World-aligned grid lines on the floor y = 0 within [x_min, x_max, z_min, z_max], (L, 2, 3)."""
+    x_min, x_max, z_min, z_max = window
+
+    def grid_values(low: float, high: float) -> np.ndarray:
+        first, last = np.ceil(low / GRID_SPACING - 1e-9), np.floor(high / GRID_SPACING + 1e-9)
+        return np.arange(first, last + 1) * GRID_SPACING
+
+    xs, zs = grid_values(x_min, x_max), grid_values(z_min, z_max)
+    along_z = [[[x, z_min], [x, z_max]] for x in xs]
+    along_x = [[[x_min, z], [x_max, z]] for z in zs]
+    return _on_floor(np.array(along_z + along_x, dtype=np.float64).reshape(-1, 2, 2))
+
+
+def _smooth(values: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """Gaussian smoothing along axis 0; (T, ...) -> (T, ...).
+
+    The ends are padded by point reflection (2 * v[0] - v[k]), which keeps a steady walk exactly on its line
+    up to the last frame, where padding with the end value would hold the camera back.
+    """
+    radius = min(int(np.ceil(3 * sigma_frames)), len(values) - 1)
+    if radius < 1:
+        return values.copy()
+    kernel = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma_frames) ** 2)
+    kernel /= kernel.sum()
+    before = 2 * values[:1] - values[radius:0:-1]
+    after = 2 * values[-1:] - values[-2 : -radius - 2 : -1]
+    padded = np.concatenate([before, values, after])  # (T + 2 * radius, ...)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, len(kernel), axis=0)  # (T, ..., K)
+    return windows @ kernel
+
+
+def _square_limits(
+    points_2d: np.ndarray, margin: float = 0.04
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Square (xlim, ylim) that hold the finite (N, 2) points with a relative margin."""
+    points_2d = points_2d[np.isfinite(points_2d).all(-1)]
+    low, high = points_2d.min(0), points_2d.max(0)
+    centre, half = (low + high) / 2, (high - low).max() / 2 * (1 + 2 * margin) + 1e-9
+    return (centre[0] - half, centre[0] + half), (centre[1] - half, centre[1] + half)
+
+
+@dataclass(frozen=True)
+class _CameraPath:
+    cameras: list[_Camera]  # one per frame
+    floor_windows: np.ndarray  # (T, 4) [x_min, x_max, z_min, z_max] of the floor drawn in each frame
+    x_limits: tuple[float, float]  # image-plane extent shown, the same in every frame
+    y_limits: tuple[float, float]
+
+
+def _camera_path(joints: np.ndarray, overlay_points: np.ndarray, camera: str, fps: float) -> _CameraPath:
+    """Where the camera looks in each frame and how much of the image plane is shown."""
+    num_frames = len(joints)
+    if camera == "fixed":
+        scene_points = np.concatenate([joints.reshape(-1, 3), overlay_points])
+        extent = _floor_extent(scene_points)
+        low = np.array([extent[0], 0.0, extent[2]])
+        high = np.array([extent[1], max(scene_points[:, 1].max(), 1.0), extent[3]])
+        distance = CAMERA_DISTANCE_FACTOR * float(np.linalg.norm(high - low) / 2)
+        fixed = _Camera.looking_at((low + high) / 2, distance)
+        corners = _on_floor(np.array([[extent[0], extent[2]], [extent[0], extent[3]],
+                                      [extent[1], extent[2]], [extent[1], extent[3]]]))
+        x_limits, y_limits = _square_limits(fixed.project(np.concatenate([corners, scene_points]))[0])
+        return _CameraPath([fixed] * num_frames, np.repeat(extent[None], num_frames, 0), x_limits, y_limits)
+
+    # "follow": look at the smoothed pelvis from a constant offset, so the body keeps its size and place in
+    # the picture while the world-aligned floor grid slides under it.
+    pelvis_xz = _smooth(joints[:, skeleton.PELVIS][:, [0, 2]], FOLLOW_SMOOTHING_S * fps)  # (T, 2)
+    centres = np.stack([pelvis_xz[:, 0], np.full(num_frames, FOLLOW_LOOK_AT_HEIGHT), pelvis_xz[:, 1]], -1)
+    cameras = [_Camera.looking_at(centre, FOLLOW_CAMERA_DISTANCE) for centre in centres]
+    half = FOLLOW_FLOOR_HALF_SIZE
+    x, z = centres[:, 0], centres[:, 2]
+    windows = np.stack([x - half, x + half, z - half, z + half], -1)  # (T, 4)
+    # The image-plane extent that holds a box around the look-at point, from the floor to 2.1 m up.
+    reference = _Camera.looking_at(np.zeros(3), FOLLOW_CAMERA_DISTANCE)
+    framed, bottom, top = FOLLOW_FRAMED_HALF_SIZE, -FOLLOW_LOOK_AT_HEIGHT, 2.1 - FOLLOW_LOOK_AT_HEIGHT
+    box = np.array([[x, y, z] for x in (-framed, framed) for y in (bottom, top) for z in (-framed, framed)])
+    x_limits, y_limits = _square_limits(reference.project(box)[0], margin=0.0)
+    return _CameraPath(cameras, windows, x_limits, y_limits)
+
+
+def _project_points(camera: _Camera, points: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 2) image coordinates, NaN for points behind the near plane (matplotlib skips NaN)."""
+    image, depth = camera.project(points)
+    image[depth < NEAR_PLANE] = np.nan
+    return image
+
+
+def _project_segments(camera: _Camera, segments: np.ndarray) -> np.ndarray:
+    """(N, 2, 3) segments -> (M, 2, 2), cut at the near plane; segments wholly behind it are dropped."""
+    depth = (segments - camera.eye) @ camera.axes[2]  # (N, 2)
+    keep = (depth > NEAR_PLANE).any(1)
+    segments, depth = segments[keep].copy(), depth[keep]
+    for end in (0, 1):
+        behind = depth[:, end] <= NEAR_PLANE  # then the other end is in front
+        other = 1 - end
+        t = (NEAR_PLANE - depth[behind, end]) / (depth[behind, other] - depth[behind, end])
+        segments[behind, end] += t[:, None] * (segments[behind, other] - segments[behind, end])
+    return camera.project(segments)[0]
+
+
+def _polyline(segments: np.ndarray) -> np.ndarray:
+    """(N, 2, 2) segments -> (3N, 2) one polyline, each segment followed by a NaN row that breaks the line."""
+    gaps = np.full((len(segments), 1, 2), np.nan)
+    return np.concatenate([segments, gaps], 1).reshape(-1, 2)
+
+
+def _project_polygon(camera: _Camera, vertices: np.ndarray) -> np.ndarray:
+    """(N, 3) polygon -> (M, 2) image polygon, cut at the near plane (M may be 0)."""
+    depth = (vertices - camera.eye) @ camera.axes[2]  # (N,)
+    kept = []
+    for i in range(len(vertices)):
+        j = (i + 1) % len(vertices)
+        if depth[i] > NEAR_PLANE:
+            kept.append(vertices[i])
+        if (depth[i] > NEAR_PLANE) != (depth[j] > NEAR_PLANE):
+            t = (NEAR_PLANE - depth[i]) / (depth[j] - depth[i])
+            kept.append(vertices[i] + t * (vertices[j] - vertices[i]))
+    return camera.project(np.array(kept))[0] if kept else np.zeros((0, 2))
+
+
+# ------------------------------------------------------------------------------------------------------------
+# The animation
+
+
+def _frame_size(size: int) -> int:
+    if isinstance(size, bool) or not isinstance(size, int | np.integer) or not 64 <= size <= 4096:
+        raise InputError(f"size must be a whole number of pixels in 64..4096, got {size!r}")
+    return -(-int(size) // MACRO_BLOCK) * MACRO_BLOCK
+
+
+def _animation_frames(
+    joints: np.ndarray,
+    *,
+    fps: float,
+    size: int,
+    title: str | None,
+    targets: np.ndarray | None,
+    obstacles: list[_Sphere | _Box],
+    regions: list[np.ndarray],
+    trail: bool,
+    camera: str,
+) -> Iterator[np.ndarray]:
+    """Yield the animation's frames, each (size, size, 4) uint8 RGBA (opaque); inputs already validated."""
+    num_frames = len(joints)
+    scale = size / 480  # line widths, marker and font sizes grow with the picture
+    path = _camera_path(joints, _overlay_points(targets, obstacles, regions), camera, fps)
+
+    figure = Figure(figsize=(size / 100, size / 100), dpi=100, facecolor="white")
+    canvas = FigureCanvasAgg(figure)
+    axes = figure.add_axes((0.0, 0.0, 1.0, 1.0))
+    axes.set_axis_off()
+    axes.set_xlim(*path.x_limits)
+    axes.set_ylim(*path.y_limits)
+
+    # Every artist is created once; each frame only sets its data. zorder fixes what covers what.
+    # Sets of separate segments are single Line2D polylines broken by NaN rows: one path to draw, not many.
+    floor = axes.plot([], [], color=FLOOR_COLOUR, linewidth=0.8 * scale, zorder=0)[0]
+    region_patches = [
+        axes.add_patch(Polygon(np.zeros((0, 2)), closed=True, facecolor=REGION_COLOUR,
+                               edgecolor=REGION_COLOUR, alpha=0.3, linewidth=1.5 * scale, zorder=1))
+        for _ in regions
+    ]
+    # Each obstacle: its wireframe segments (N, 2, 3), their line, and for a sphere a translucent disc.
+    obstacle_segments = [
+        _sphere_segments(o) if isinstance(o, _Sphere) else _box_segments(o) for o in obstacles
+    ]
+    obstacle_centres = [o.center if isinstance(o, _Sphere) else (o.low + o.high) / 2 for o in obstacles]
+    obstacle_edges = [axes.plot([], [], color=OBSTACLE_COLOUR, linewidth=1.0 * scale)[0] for _ in obstacles]
+    obstacle_fills = {
+        i: axes.add_patch(Circle((0.0, 0.0), 0.0, facecolor=OBSTACLE_COLOUR, edgecolor="none", alpha=0.2))
+        for i, obstacle in enumerate(obstacles)
+        if isinstance(obstacle, _Sphere)
+    }
+    trail_line = axes.plot([], [], color=TRAIL_COLOUR, linewidth=1.5 * scale, alpha=0.8, zorder=3)[0]
+    has_target = np.zeros((num_frames, skeleton.NUM_JOINTS), dtype=bool)
+    all_targets = np.zeros((0, 3))
+    if targets is not None:
+        has_target = np.isfinite(targets).all(-1)  # (T, 22)
+        all_targets = targets[has_target]  # (N, 3)
+    faint_targets = axes.plot([], [], linestyle="none", marker="o", markersize=2.5 * scale,
+                              color=TARGET_COLOUR, alpha=0.4, zorder=4)[0]
+    chain_lines = [
+        axes.plot([], [], color=CHAIN_COLOURS[name], linewidth=3.0 * scale, marker="o",
+                  markersize=3.0 * scale, solid_capstyle="round")[0]
+        for name in CHAIN_NAMES
+    ]
+    head_marker = axes.plot([], [], linestyle="none", marker="o", markersize=9.0 * scale,
+                            color=CHAIN_COLOURS["spine"])[0]
+    target_links = axes.plot([], [], color=TARGET_COLOUR, linewidth=1.0 * scale, linestyle="dashed",
+                             zorder=20)[0]
+    target_rings = axes.plot([], [], linestyle="none", marker="o", markersize=10.0 * scale,
+                             markerfacecolor="none", markeredgecolor=TARGET_COLOUR,
+                             markeredgewidth=1.5 * scale, zorder=21)[0]
+    if title:
+        axes.text(0.5, 0.985, title, transform=axes.transAxes, ha="center", va="top", fontsize=12 * scale,
+                  color=TEXT_COLOUR, zorder=30)
+    clock = axes.text(0.015, 0.015, "", transform=axes.transAxes, ha="left", va="bottom", fontsize=10 * scale,
+                      family="monospace", color=TEXT_COLOUR, zorder=30)
+
+    def place_scene(view: _Camera, floor_window: np.ndarray) -> None:
+        """Project the floor and the overlays, which do not move in the world, through this frame's camera."""
+        floor.set_data(*_polyline(_project_segments(view, _floor_grid(floor_window))).T)
+        for patch, polygon in zip(region_patches, regions, strict=True):
+            patch.set_xy(_project_polygon(view, _on_floor(polygon)))
+        for edges, segments in zip(obstacle_edges, obstacle_segments, strict=True):
+            edges.set_data(*_polyline(_project_segments(view, segments)).T)
+        for i, fill in obstacle_fills.items():
+            sphere = obstacles[i]
+            centre_2d, centre_depth = view.project(sphere.center)
+            fill.set_visible(bool(centre_depth > sphere.radius + NEAR_PLANE))
+            fill.set_center(tuple(centre_2d))
+            fill.set_radius(sphere.radius / max(centre_depth, NEAR_PLANE))
+        faint_2d = _project_points(view, all_targets)
+        faint_targets.set_data(faint_2d[:, 0], faint_2d[:, 1])
+
+    # Whatever looks the same in every frame is drawn once into a background that each frame starts from; the
+    # rest is animated: matplotlib leaves it out of that drawing and each frame draws it by hand, in zorder.
+    # Obstacles are always animated: they go in front of the body or behind it, frame by frame.
+    scene_artists = [floor, *region_patches, faint_targets]
+    moving_artists = [trail_line, *chain_lines, head_marker, target_links, target_rings, clock,
+                      *obstacle_edges, *obstacle_fills.values()]
+    if camera == "follow":
+        moving_artists += scene_artists
+    else:
+        place_scene(path.cameras[0], path.floor_windows[0])
+    for artist in moving_artists:
+        artist.set_animated(True)
+    canvas.draw()
+    background = canvas.copy_from_bbox(figure.bbox)
+
+    chains = [np.array(chain) for chain in skeleton.KINEMATIC_CHAINS]
+    pelvis_on_floor = _on_floor(joints[:, skeleton.PELVIS][:, [0, 2]])  # (T, 3)
+    for frame in range(num_frames):
+        view = path.cameras[frame]
+        if camera == "follow":
+            place_scene(view, path.floor_windows[frame])
+        trail_2d = _project_points(view, pelvis_on_floor[: frame + 1]) if trail else np.zeros((0, 2))
+        trail_line.set_data(trail_2d[:, 0], trail_2d[:, 1])
+
+        joints_2d, depth = view.project(joints[frame])  # (22, 2), (22,)
+        for i, centre in enumerate(obstacle_centres):
+            in_front = view.project(centre)[1] < depth[skeleton.PELVIS]
+            for artist in (obstacle_edges[i], obstacle_fills.get(i)):
+                if artist is not None:
+                    artist.set_zorder(OBSTACLE_IN_FRONT_ZORDER if in_front else OBSTACLE_BEHIND_ZORDER)
+        # Far chains behind near ones: the nearer a chain, the higher its zorder.
+        for rank, index in enumerate(np.argsort([-depth[chain].mean() for chain in chains])):
+            chain_lines[index].set_data(joints_2d[chains[index], 0], joints_2d[chains[index], 1])
+            chain_lines[index].set_zorder(10 + rank)
+            if skeleton.HEAD in skeleton.KINEMATIC_CHAINS[index]:
+                head_marker.set_data(joints_2d[skeleton.HEAD, :1], joints_2d[skeleton.HEAD, 1:])
+                head_marker.set_zorder(10 + rank + 0.5)
+
+        targeted = np.flatnonzero(has_target[frame])
+        targets_2d = _project_points(view, targets[frame, targeted]) if len(targeted) else np.zeros((0, 2))
+        target_links.set_data(*_polyline(np.stack([joints_2d[targeted], targets_2d], 1)).T)
+        target_rings.set_data(targets_2d[:, 0], targets_2d[:, 1])
+        clock.set_text(f"frame {frame + 1}/{num_frames}  {frame / fps:5.2f} s")
+
+        canvas.restore_region(background)
+        for artist in sorted(moving_artists, key=lambda a: a.get_zorder()):
+            if artist.get_visible():
+                figure.draw_artist(artist)
+        yield np.array(canvas.buffer_rgba())  # a contiguous copy: the canvas reuses its buffer
+
+
+def _gif_palette() -> Image.Image:
+    """A fixed GIF palette: every drawing colour blended with the white background at evenly spaced strengths.
+
+    Agg antialiasing and alpha produce almost only such blends, so nearest-colour mapping to this palette is
+    faithful, needs no look at the frames (they are streamed) and is fast.
+    """
+    colours = [*CHAIN_COLOURS.values(), FLOOR_COLOUR, TRAIL_COLOUR, TARGET_COLOUR, OBSTACLE_COLOUR,
+               REGION_COLOUR, TEXT_COLOUR]
+    levels = (255 - 1) // len(colours)  # white itself is entry 0
+    strength = np.linspace(0.0, 1.0, levels + 1)[1:, None]  # (levels, 1)
+    entries = [np.full((1, 3), 255.0)]
+    for colour in colours:
+        rgb = np.array([int(colour[i : i + 2], 16) for i in (1, 3, 5)], dtype=np.float64)
+        entries.append(255.0 * (1 - strength) + rgb * strength)
+    table = np.concatenate(entries).round().astype(np.uint8)  # (<= 256, 3)
+    palette = Image.new("P", (1, 1))
+    palette.putpalette(table.ravel().tolist())
+    return palette
+
+
+def render_animation(
+    joints: np.ndarray,
+    path: str | os.PathLike[str],
+    *,
+    fps: float = skeleton.FPS,
+    title: str | None = None,
+    targets: np.ndarray | None = None,
+    obstacles: Sequence[dict[str, Any]] | None = None,
+    regions: Sequence[Sequence[Sequence[float]]] | None = None,
+    trail: bool = True,
+    size: int = 480,
+    camera: str = "follow",
+) -> Path:
+    """Render a motion as an animated stick figure seen from the front-left, to an mp4 or a gif.
+
+    The file appears only once complete: it is written beside `path` under a temporary name and then moved
+    into place, and the temporary file is deleted if anything fails.
+
+    Parameters
+    ----------
+    joints : np.ndarray
+        (T, 22, 3) joint positions in metres, HumanML3D world frame (Y up, floor at y = 0), T >= 1.
+    path : str or os.PathLike
+        Output file; ``.mp4`` (H.264, yuv420p) or ``.gif``. Missing parent folders are created.
+    fps : float
+        Frames per second of the output, and the clock shown on each frame.
+    title : str, optional
+        Text shown at the top of every frame.
+    targets : np.ndarray, optional
+        (T, 22, 3) control targets, NaN where a joint is free. All of them are drawn faintly; the current
+        frame's are ringed and linked to their joint by a dashed line.
+    obstacles : list of dict, optional
+        Spheres ``{"type": "sphere", "center": [x, y, z], "radius": r}`` and boxes
+        ``{"type": "box", "min": [x, y, z], "max": [x, y, z]}``, drawn as wireframes (a sphere also as a
+        translucent disc), in front of the body or behind it by the depth of their centre.
+    regions : list of polygons, optional
+        Floor polygons, each a list of at least three ``[x, z]`` points, drawn filled at y = 0.
+    trail : bool
+        Draw the path of the pelvis on the floor up to the current frame.
+    size : int
+        Width and height of the frames in pixels, 64..4096, rounded up to a multiple of 16.
+    camera : {"follow", "fixed"}
+        "follow" keeps the body centred (the camera tracks the smoothed pelvis and the floor grid slides
+        under it); "fixed" frames the whole motion and its overlays from one place for the whole clip.
+
+    Returns
+    -------
+    Path
+        The written file.
+
+    Raises
+    ------
+    InputError
+        If an input has the wrong shape or type, joints are not finite, or the suffix is not .mp4 / .gif.
+    """
+    joints = _as_joints(joints)
+    output = _as_output_path(path, ANIMATION_SUFFIXES)
+    if not _is_positive_number(fps):
+        raise InputError(f"fps must be a positive number, got {fps!r}")
+    if camera not in CAMERA_MODES:
+        raise InputError(f"camera must be one of {', '.join(CAMERA_MODES)}, got {camera!r}")
+    frames = _animation_frames(
+        joints,
+        fps=float(fps),
+        size=_frame_size(size),
+        title=title,
+        targets=_as_targets(targets, len(joints)),
+        obstacles=_as_obstacles(obstacles),
+        regions=_as_regions(regions),
+        trail=bool(trail),
+        camera=camera,
+    )
+    output.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_output(output) as partial:
+        if output.suffix.lower() == ".mp4":
+            writer = imageio.get_writer(
+                partial, format="FFMPEG", mode="I", fps=float(fps), codec="libx264", pixelformat="yuv420p",
+                quality=MP4_QUALITY, macro_block_size=MACRO_BLOCK, ffmpeg_log_level="error",
+                output_params=["-preset", MP4_PRESET],
+            )
+            try:  # not `with writer`: its __exit__ leaves ffmpeg running (and writing) after an error
+                for frame in frames:
+                    writer.append_data(frame)
+            finally:
+                writer.close()
+        else:
+            palette = _gif_palette()
+            images = [
+                Image.fromarray(frame).convert("RGB").quantize(palette=palette, dither=Image.Dither.NONE)
+                for frame in frames
+            ]
+            images[0].save(partial, format="GIF", save_all=True, append_images=images[1:],
+                           duration=round(1000 / fps), loop=0, optimize=False)
+    return output
+
+
+# ------------------------------------------------------------------------------------------------------------
+# The top view
+
+
+def _as_joint_ids(joints_to_plot: Sequence[int | str] | None, targets: np.ndarray | None) -> list[int]:
+    if joints_to_plot is None:
+        targeted = [] if targets is None else np.flatnonzero(np.isfinite(targets).all(-1).any(0)).tolist()
+        return [skeleton.PELVIS] + [j for j in targeted if j != skeleton.PELVIS]
+    if isinstance(joints_to_plot, str | int):
+        joints_to_plot = [joints_to_plot]
+    ids: list[int] = []
+    for joint in joints_to_plot:
+        try:
+            resolved = skeleton.joint_id(joint)
+        except ValueError as error:
+            raise InputError(f"joints_to_plot: {error}") from None
+        if resolved not in ids:
+            ids.append(resolved)
+    return ids
+
+
+def plot_top_view(
+    joints: np.ndarray,
+    path: str | os.PathLike[str],
+    *,
+    targets: np.ndarray | None = None,
+    joints_to_plot: Sequence[int | str] | None = None,
+    obstacles: Sequence[dict[str, Any]] | None = None,
+    regions: Sequence[Sequence[Sequence[float]]] | None = None,
+    title: str | None = None,
+) -> Path:
+    """Plot a motion seen from above: joint trajectories, control targets, a few faint poses and the overlays.
+
+    x runs horizontally and z vertically, at equal scale. The picture is seen from above, so +z points up the
+    page and +x to the left (a body walking up the page has its left side on the left). Each plotted joint has
+    its own colour, named in the legend; a circle marks where it starts and a square where it ends; its
+    targets are crosses of the same colour. The file appears only once complete.
+
+    Parameters
+    ----------
+    joints : np.ndarray
+        (T, 22, 3) joint positions in metres, HumanML3D world frame, T >= 1.
+    path : str or os.PathLike
+        Output file: ``.png`` (or ``.pdf`` / ``.svg``). Missing parent folders are created.
+    targets : np.ndarray, optional
+        (T, 22, 3) control targets, NaN where a joint is free.
+    joints_to_plot : list of int or str, optional
+        Joints (ids or names) whose trajectories are drawn; default the pelvis and every joint with a target.
+    obstacles, regions :
+        As for `render_animation`; spheres are drawn as their footprint circle, boxes as their footprint.
+    title : str, optional
+        Title of the plot.
+
+    Returns
+    -------
+    Path
+        The written file.
+
+    Raises
+    ------
+    InputError
+        If an input has the wrong shape or type, joints are not finite, a joint name is unknown, or the suffix
+        is not supported.
+    """
+    joints = _as_joints(joints)
+    output = _as_output_path(path, TOP_VIEW_SUFFIXES)
+    targets = _as_targets(targets, len(joints))
+    joint_ids = _as_joint_ids(joints_to_plot, targets)
+    parsed_obstacles = _as_obstacles(obstacles)
+    parsed_regions = _as_regions(regions)
+
+    figure = Figure(figsize=(6.4, 6.4), dpi=125, facecolor="white")
+    FigureCanvasAgg(figure)
+    axes = figure.add_subplot()
+    axes.set_aspect("equal", adjustable="datalim")
+    for polygon in parsed_regions:
+        axes.add_patch(Polygon(polygon, closed=True, facecolor=REGION_COLOUR, edgecolor=REGION_COLOUR,
+                               alpha=0.25))
+    for obstacle in parsed_obstacles:
+        if isinstance(obstacle, _Sphere):
+            patch = Circle((obstacle.center[0], obstacle.center[2]), obstacle.radius)
+        else:
+            low, high = obstacle.low[[0, 2]], obstacle.high[[0, 2]]
+            patch = Rectangle(tuple(low), *(high - low))
+        patch.set(facecolor=OBSTACLE_COLOUR, edgecolor=OBSTACLE_COLOUR, alpha=0.3)
+        axes.add_patch(patch)
+
+    # A few faint poses along the way (every bone's footprint on the floor).
+    parents = np.array(skeleton.PARENTS[1:])
+    for frame in np.unique(np.linspace(0, len(joints) - 1, 5).round().astype(int)):
+        pose = joints[frame][:, [0, 2]]  # (22, 2) as [x, z]
+        bones = np.stack([pose[parents], pose[1:]], 1)  # (21, 2, 2)
+        axes.add_collection(LineCollection(bones, colors="#000000", alpha=0.15, linewidths=1.5))
+
+    colour_of = {joint: TRAJECTORY_COLOURS[i % len(TRAJECTORY_COLOURS)] for i, joint in enumerate(joint_ids)}
+    if targets is not None:
+        has_target = np.isfinite(targets).all(-1)  # (T, 22)
+        for joint in np.flatnonzero(has_target.any(0)):
+            colour_of.setdefault(int(joint), TRAJECTORY_COLOURS[len(colour_of) % len(TRAJECTORY_COLOURS)])
+            points = targets[has_target[:, joint], joint]
+            axes.plot(points[:, 0], points[:, 2], linestyle="none", marker="x", markersize=5,
+                      color=colour_of[joint], zorder=4)
+    for joint in joint_ids:
+        path_xz = joints[:, joint][:, [0, 2]]  # (T, 2)
+        axes.plot(path_xz[:, 0], path_xz[:, 1], color=colour_of[joint], linewidth=1.8, zorder=3,
+                  label=skeleton.JOINT_NAMES[joint])
+        for end, marker, marker_size in ((0, "o", 8), (-1, "s", 7)):
+            axes.plot(*path_xz[end], marker=marker, color=colour_of[joint], markeredgecolor="white",
+                      markersize=marker_size, zorder=5)
+
+    legend_handles, _ = axes.get_legend_handles_labels()
+    legend_handles += [
+        Line2D([], [], linestyle="none", marker="o", color="#555555", label="start"),
+        Line2D([], [], linestyle="none", marker="s", color="#555555", label="end"),
+    ]
+    if targets is not None and np.isfinite(targets).any():
+        legend_handles.append(Line2D([], [], linestyle="none", marker="x", color="#555555", label="target"))
+    axes.legend(handles=legend_handles, loc="best", fontsize=8, framealpha=0.8)
+    axes.autoscale_view()
+    axes.invert_xaxis()
+    axes.set_xlabel("x (m)")
+    axes.set_ylabel("z (m)")
+    axes.grid(True, alpha=0.3)
+    if title:
+        axes.set_title(title)
+    figure.tight_layout()
+    output.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_output(output) as partial:
+        figure.savefig(partial, format=output.suffix.lower().lstrip("."))
+    return output

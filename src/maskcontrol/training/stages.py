@@ -1,0 +1,373 @@
+"""The training stages as `TrainingTask`s for `training.fit`: tokenizer, transformer, residual, control.
+
+A model folder holds one subfolder per component plus the normaliser and the text-encoder choice:
+  model_dir/normalizer.npy        feature mean/std (the dataset's, with MoMask's x5 root/contact weighting)
+  model_dir/pipeline.json         {"text_encoder": "minilm" | "clip:/path", ...}
+  model_dir/tokenizer/ transformer/ residual/ control/ evaluator/    config.json + model.safetensors each
+  model_dir/training_state/<component>.pt                              optimizer/scheduler/step, for --resume
+Each stage reads the components trained before it from the same folder.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch.utils.data import default_collate
+
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.models.checkpoint import load_component
+from maskcontrol.models.config import ResidualTransformerConfig, TokenizerConfig, TransformerConfig
+from maskcontrol.models.control_branch import ControlBranch, ControlConfig, control_input
+from maskcontrol.data.control_masks import sample_training_mask
+from maskcontrol.data.dataset import MotionWindowDataset, TextMotionDataset, load_normalizer
+from maskcontrol.errors import InputError
+from maskcontrol.motion.features import Normalizer, features_to_joints
+from maskcontrol.files import atomic_write
+from maskcontrol.models.text_encoders import CachedTextEncoder, load_text_encoder
+from maskcontrol.models.tokenizer import MotionTokenizer
+from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer, lengths_to_valid, masked_lm_loss, prepare_masked_inputs, q_schedule
+
+NORMALIZER_FILE = "normalizer.npy"
+PIPELINE_FILE = "pipeline.json"
+FEATURE_BIAS = 5.0  # MoMask: root and foot-contact features weigh 5x in the tokenizer's loss
+VALIDATION_SAMPLES = 128  # validation uses at most this many samples, for speed
+
+
+def read_pipeline_info(model_dir: Path) -> dict:
+    path = model_dir / PIPELINE_FILE
+    if not path.is_file():
+        raise InputError(f"{path} not found; train the tokenizer first (maskcontrol train tokenizer)")
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as error:  # JSONDecodeError, UnicodeDecodeError, huge integers
+        raise InputError(f"{path} is not valid JSON: {' '.join(str(error).split())[:200]}") from None
+    except RecursionError:
+        raise InputError(f"{path} is nested too deeply") from None
+    if not isinstance(info, dict):
+        raise InputError(f"{path} must hold a JSON object")
+    return info
+
+
+def write_pipeline_info(model_dir: Path, info: dict) -> None:
+    model_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write(model_dir / PIPELINE_FILE, json.dumps(info, indent=2, sort_keys=True) + "\n")
+
+
+def load_model_normalizer(model_dir: Path) -> Normalizer:
+    path = model_dir / NORMALIZER_FILE
+    if not path.is_file():
+        raise InputError(f"{path} not found; train the tokenizer first (maskcontrol train tokenizer)")
+    return Normalizer.load(path)
+
+
+def _frozen(module: nn.Module) -> nn.Module:
+    module.eval()
+    for p in module.parameters():
+        p.requires_grad_(False)
+    return module
+
+
+def _validation_items(dataset: TextMotionDataset, batch_size: int) -> Iterator[dict]:
+    count = min(len(dataset), VALIDATION_SAMPLES)
+    for start in range(0, count, batch_size):
+        yield default_collate([dataset[i] for i in range(start, min(count, start + batch_size))])
+
+
+class _TextStage:
+    """Shared by the stages that read (motion, caption) samples and a frozen tokenizer."""
+
+    def __init__(self, data_dir: Path, model_dir: Path, *, with_joints: bool = False, batch_size: int = 64):
+        self.model_dir = Path(model_dir)
+        self.normalizer = load_model_normalizer(self.model_dir)
+        info = read_pipeline_info(self.model_dir)
+        self.tokenizer = _frozen(load_component(MotionTokenizer, self.model_dir / "tokenizer"))
+        self.dataset = TextMotionDataset(data_dir, "train", normalizer=self.normalizer, with_joints=with_joints)
+        self.val_dataset = TextMotionDataset(data_dir, "val", normalizer=self.normalizer, with_joints=with_joints)
+        self.text = CachedTextEncoder(load_text_encoder(info.get("text_encoder", "minilm")))
+        # Encoding every caption takes minutes on a CPU: keep the vectors beside the training state.
+        cache = self.model_dir / "training_state" / f"text_cache_{info.get('text_encoder', 'minilm').split(':')[0]}.pt"
+        if cache.is_file():
+            self.text.load(cache)
+        before = len(self.text)
+        self.text.precompute(self.dataset.captions() + self.val_dataset.captions())
+        if len(self.text) > before:
+            self.text.save(cache)
+        self.batch_size = batch_size
+
+    def cond(self, captions: list[str], device: torch.device) -> Tensor:
+        return self.text.encode(list(captions)).to(device)  # (B, C)
+
+    @torch.no_grad()
+    def codes(self, features: Tensor, lengths: Tensor) -> tuple[Tensor, Tensor]:
+        """Token ids (B, N, Q) of normalised features (B, T, 263) with -1 at pads, and token lengths (B,)."""
+        tokens = lengths // sk.UNIT_LENGTH
+        codes = self.tokenizer.encode(features)  # (B, N, Q)
+        valid = lengths_to_valid(tokens, codes.shape[1])
+        return codes.masked_fill(~valid[..., None], -1), tokens
+
+
+# ----------------------------------------------------------------------------------------------- tokenizer
+
+
+class TokenizerStage:
+    """Residual VQ-VAE on 64-frame windows; validation: MPJPE (mm) of reconstructed val motions."""
+
+    def __init__(self, data_dir: Path, model_dir: Path, config: TokenizerConfig, *, text_encoder: str = "minilm",
+                 window: int = 64):
+        self.model_dir = Path(model_dir)
+        norm_path = self.model_dir / NORMALIZER_FILE
+        if norm_path.is_file():
+            self.normalizer = Normalizer.load(norm_path)
+        else:
+            self.normalizer = load_normalizer(Path(data_dir)).with_feature_bias(FEATURE_BIAS)
+            self.model_dir.mkdir(parents=True, exist_ok=True)
+            self.normalizer.save(norm_path)
+        write_pipeline_info(self.model_dir, {"format": 1, "text_encoder": text_encoder})
+        self.config = config
+        self.module = MotionTokenizer(config)
+        self.dataset = MotionWindowDataset(data_dir, "train", normalizer=self.normalizer, window=window)
+        self.val_dataset = TextMotionDataset(data_dir, "val", normalizer=self.normalizer)
+
+    def parameters(self):
+        return self.module.parameters()
+
+    def training_step(self, module: nn.Module, batch: Tensor, generator: torch.Generator):
+        out = module(batch)
+        loss = self.module.reconstruction_loss(out.reconstruction, batch, commit_loss=out.commit_loss)
+        return loss, {"commit": out.commit_loss.item(), "perplexity": out.perplexity.item()}
+
+    def validate(self) -> dict[str, float]:
+        errors, root_aligned, count = 0.0, 0.0, 0
+        device = next(self.module.parameters()).device
+        for batch in _validation_items(self.val_dataset, 32):
+            features, lengths = batch["features"].to(device), batch["length"].to(device)
+            recon = self.module.decode(self.module.encode(features))
+            real = features_to_joints(self.normalizer.denormalize(features), lengths)
+            fake = features_to_joints(self.normalizer.denormalize(recon), lengths)
+            valid = (torch.arange(features.shape[1], device=device)[None] < lengths[:, None]).float()
+            distance = (real - fake).norm(dim=-1).mean(-1)  # (B, T)
+            aligned = ((real - real[:, :, :1]) - (fake - fake[:, :, :1])).norm(dim=-1).mean(-1)
+            errors += float((distance * valid).sum())
+            root_aligned += float((aligned * valid).sum())
+            count += float(valid.sum())
+        return {"mpjpe_mm": 1000 * root_aligned / count, "global_mpjpe_mm": 1000 * errors / count}
+
+
+# ----------------------------------------------------------------------------------------------- transformers
+
+
+class _TokenModelStage(_TextStage):
+    """A transformer stage: `_loss(module, batch, generator) -> LossOutput`; validation: CE and accuracy."""
+
+    def parameters(self):
+        return self.module.parameters()
+
+    def training_step(self, module: nn.Module, batch: dict, generator: torch.Generator):
+        out = self._loss(module, batch, generator)
+        return out.loss, {"acc": out.accuracy.item()}
+
+    def validate(self) -> dict[str, float]:
+        generator = torch.Generator().manual_seed(0)
+        losses = [self._loss(self.module, b, generator) for b in _validation_items(self.val_dataset, 32)]
+        return {"val_ce": sum(x.loss.item() for x in losses) / len(losses),
+                "val_acc": sum(x.accuracy.item() for x in losses) / len(losses)}
+
+
+class TransformerStage(_TokenModelStage):
+    """Base-layer masked transformer; validation: masked-token cross-entropy and accuracy."""
+
+    def __init__(self, data_dir: Path, model_dir: Path, config: TransformerConfig, *, loss_on: str = "masked"):
+        super().__init__(data_dir, model_dir)
+        if config.num_codes != self.tokenizer.num_codes:
+            raise InputError(f"transformer num_codes {config.num_codes} != tokenizer's {self.tokenizer.num_codes}")
+        self.config = config
+        self.module = MaskedTransformer(config)
+        self.loss_on = loss_on
+
+    def _loss(self, module: nn.Module, batch: dict, generator: torch.Generator):
+        device = next(self.module.parameters()).device
+        features, lengths = batch["features"].to(device), batch["length"].to(device)
+        codes, tokens = self.codes(features, lengths)
+        inputs = prepare_masked_inputs(self.module, codes[..., 0], tokens, generator=generator)
+        logits = module(inputs.input_ids, self.cond(batch["caption"], device), tokens)
+        return masked_lm_loss(logits, inputs.targets, is_masked=inputs.is_masked, valid=inputs.valid,
+                              loss_on=self.loss_on)
+
+
+
+class ResidualStage(_TokenModelStage):
+    """Residual transformer for quantizer layers 1..Q-1; validation: cross-entropy and accuracy."""
+
+    def __init__(self, data_dir: Path, model_dir: Path, config: ResidualTransformerConfig):
+        super().__init__(data_dir, model_dir)
+        if config.num_quantizers != self.tokenizer.num_quantizers:
+            raise InputError(
+                f"residual num_quantizers {config.num_quantizers} != tokenizer's {self.tokenizer.num_quantizers}"
+            )
+        self.config = config
+        self.module = ResidualTransformer(config)
+
+    def _loss(self, module: nn.Module, batch: dict, generator: torch.Generator):
+        device = next(self.module.parameters()).device
+        features, lengths = batch["features"].to(device), batch["length"].to(device)
+        codes, tokens = self.codes(features, lengths)
+        q = q_schedule(codes.shape[0], self.module.num_quantizers, device=device, generator=generator)
+        logits = module(codes, q, self.cond(batch["caption"], device), tokens)
+        targets = codes[torch.arange(codes.shape[0], device=device), :, q]  # (B, N)
+        valid = lengths_to_valid(tokens, codes.shape[1])
+        return masked_lm_loss(logits, targets, is_masked=valid, valid=valid, loss_on="all")
+
+
+
+# ----------------------------------------------------------------------------------------------- control
+
+
+class ControlStage(_TextStage):
+    """The Logits Regularizer: logits consistency (CE on every real token) + motion consistency (masked L1
+    between the targets and the joints decoded through DES). Validation: both losses on the val split."""
+
+    def __init__(
+        self,
+        data_dir: Path,
+        model_dir: Path,
+        config: ControlConfig,
+        *,
+        mode: str = "mixed",
+        logits_weight: float = 0.5,
+        motion_weight: float = 0.5,
+    ):
+        super().__init__(data_dir, model_dir, with_joints=True)
+        self.transformer = _frozen(load_component(MaskedTransformer, self.model_dir / "transformer"))
+        if config.transformer != self.transformer.config:
+            raise InputError("the control config's transformer does not match the trained transformer")
+        self.config = config
+        self.module = ControlBranch(config, base=self.transformer)
+        self.mode = mode
+        self.logits_weight = logits_weight
+        self.motion_weight = motion_weight
+
+    def parameters(self):
+        return self.module.parameters()
+
+    def _decode(self, latent: Tensor, lengths: Tensor) -> Tensor:
+        return features_to_joints(self.normalizer.denormalize(self.tokenizer.decode_embedding(latent)), lengths)
+
+    def _losses(self, module: nn.Module, batch: dict, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
+        device = next(self.module.parameters()).device
+        features, lengths = batch["features"].to(device), batch["length"].to(device)
+        targets = batch["joints"].to(device)  # (B, T, 22, 3)
+        codes, tokens = self.codes(features, lengths)
+        inputs = prepare_masked_inputs(self.transformer, codes[..., 0], tokens, generator=generator)
+        pad = ~inputs.valid
+        codebook = self.tokenizer.codebook(0)  # (K, D)
+        with torch.no_grad():
+            # The motion of the current (corrupted) tokens; [MASK] decodes as the codebook mean.
+            known = inputs.input_ids.clamp(max=codebook.shape[0] - 1)
+            current = codebook[known]
+            current = torch.where((inputs.input_ids == self.transformer.mask_id)[..., None], codebook.mean(0), current)
+            current = self._decode(current.masked_fill(pad[..., None], 0.0), lengths)
+        mask = sample_training_mask(lengths.tolist(), targets.shape[1], mode=self.mode, joints=self.config.joints,
+                                    generator=generator).to(device)
+        signal = control_input(targets, mask, current, self.config.joints)
+        cond = self.cond(batch["caption"], device)
+        offsets = module(self.transformer, inputs.input_ids, cond, tokens, signal)
+        logits = self.transformer(inputs.input_ids, cond, tokens, layer_offsets=offsets)
+        ce = masked_lm_loss(logits, inputs.targets, is_masked=inputs.valid, valid=inputs.valid, loss_on="all")
+        expected = (F.softmax(logits, dim=-1) @ codebook).masked_fill(pad[..., None], 0.0)
+        joints = self._decode(expected, lengths)
+        l1 = (joints - targets).abs()[mask].mean()
+        return ce.loss, l1, ce.accuracy
+
+    def training_step(self, module: nn.Module, batch: dict, generator: torch.Generator):
+        ce, l1, acc = self._losses(module, batch, generator)
+        return self.logits_weight * ce + self.motion_weight * l1, {"ce": float(ce), "l1_m": float(l1),
+                                                                    "acc": float(acc)}
+
+    def validate(self) -> dict[str, float]:
+        generator = torch.Generator().manual_seed(0)
+        results = [self._losses(self.module, b, generator) for b in _validation_items(self.val_dataset, 32)]
+        return {"val_l1_m": sum(float(r[1]) for r in results) / len(results),
+                "val_ce": sum(float(r[0]) for r in results) / len(results)}
+
+
+# ----------------------------------------------------------------------------------------------- entry point
+
+# Default optimisation settings per stage for the `small` preset on 2 CPU cores (override any of them).
+STAGE_DEFAULTS: dict[str, dict] = {
+    "tokenizer": {"steps": 6000, "batch_size": 64, "lr": 2e-4, "warmup_steps": 500},
+    "transformer": {"steps": 6000, "batch_size": 64, "lr": 2e-4, "warmup_steps": 500},
+    "residual": {"steps": 4000, "batch_size": 64, "lr": 2e-4, "warmup_steps": 500},
+    "control": {"steps": 2000, "batch_size": 32, "lr": 2e-4, "warmup_steps": 200},
+    "evaluator": {"steps": 4000, "batch_size": 32, "lr": 1e-4, "warmup_steps": 200},
+}
+
+
+def parse_joint_list(spec: str) -> tuple[int, ...]:
+    """'all', 'standard', a body part name, or comma-separated joint names/ids."""
+    spec = spec.strip().lower()
+    if spec == "all":
+        return sk.ALL_JOINTS
+    if spec == "standard":
+        return sk.STANDARD_CONTROL_JOINTS
+    if spec in sk.BODY_PARTS:
+        return sk.BODY_PARTS[spec]
+    try:
+        return tuple(sk.joint_id(j) for j in spec.split(","))
+    except ValueError as error:
+        raise InputError(str(error)) from None
+
+
+def build_stage(
+    stage: str,
+    data_dir: Path,
+    model_dir: Path,
+    *,
+    preset_name: str = "small",
+    text_encoder: str = "minilm",
+    control_mode: str = "mixed",
+    control_joints: tuple[int, ...] = sk.ALL_JOINTS,
+    logits_weight: float = 0.5,
+    motion_weight: float = 0.5,
+    loss_on: str = "masked",
+):
+    """The TrainingTask of one stage, with the preset's architecture (or the one already in model_dir)."""
+    from maskcontrol.models.config import preset
+
+    data_dir, model_dir = Path(data_dir), Path(model_dir)
+    text_dim = load_text_encoder(text_encoder).dim if stage == "tokenizer" else None
+    if stage == "tokenizer":
+        config = preset(preset_name, cond_dim=text_dim)
+        return TokenizerStage(data_dir, model_dir, config.tokenizer, text_encoder=text_encoder)
+    info = read_pipeline_info(model_dir)
+    cond_dim = load_text_encoder(info.get("text_encoder", "minilm")).dim
+    config = preset(preset_name, cond_dim=cond_dim)
+    tokenizer_config = load_component(MotionTokenizer, model_dir / "tokenizer").config
+    # The transformers must match the tokenizer actually trained (its codes and layers).
+    shared = {"num_codes": tokenizer_config.num_codes, "code_dim": tokenizer_config.code_dim}
+    if stage == "transformer":
+        return TransformerStage(data_dir, model_dir, _replace(config.transformer, **shared), loss_on=loss_on)
+    if stage == "residual":
+        residual = _replace(config.residual, **shared, num_quantizers=tokenizer_config.num_quantizers)
+        return ResidualStage(data_dir, model_dir, residual)
+    if stage == "control":
+        transformer = load_component(MaskedTransformer, model_dir / "transformer").config
+        return ControlStage(data_dir, model_dir, ControlConfig(transformer=transformer, joints=control_joints),
+                            mode=control_mode, logits_weight=logits_weight, motion_weight=motion_weight)
+    if stage == "evaluator":
+        from maskcontrol.eval.evaluator import EvaluatorConfig, EvaluatorTask
+
+        sizes = {"tiny": EvaluatorConfig.tiny(), "small": EvaluatorConfig.small(),
+                 "paper": EvaluatorConfig.paper(word_dim=EvaluatorConfig().word_dim)}
+        return EvaluatorTask(data_dir, sizes[preset_name])
+    raise InputError(f"unknown stage {stage!r}")
+
+
+def _replace(config, **changes):
+    import dataclasses
+
+    return dataclasses.replace(config, **changes)
