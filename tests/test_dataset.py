@@ -3,7 +3,8 @@ import pytest
 
 from maskcontrol.data.dataset import MotionWindowDataset, TextMotionDataset, parse_text_line, read_split
 from maskcontrol.errors import InputError
-from maskcontrol.motion.features import FEATURE_DIM, features_to_joints
+from maskcontrol.motion.features import features_to_joints
+from maskcontrol.motion.feature_layout import FEATURE_DIM
 
 
 def write_layout(root, clips: dict[str, tuple[np.ndarray, list[str]]], split_ids=None):

@@ -30,7 +30,7 @@ from maskcontrol.eval.evaluator import (
     load_official_evaluator,
     safe_unpickle,
 )
-from maskcontrol.motion.features import FEATURE_DIM
+from maskcontrol.motion.feature_layout import FEATURE_DIM
 from maskcontrol.eval.metrics import r_precision
 
 WORD_DIM = 16

@@ -8,6 +8,7 @@ import torch
 from scipy.ndimage import uniform_filter1d
 
 from maskcontrol.eval import metrics as M
+from maskcontrol.motion import quality as Q
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
 
@@ -202,25 +203,25 @@ def _feet_motion(t: int, speed: float, height: float, moving: int | None = None)
 
 
 def test_skating_of_sliding_planted_and_lifted_feet():
-    assert M.foot_skating_ratio(_feet_motion(60, speed=1.0, height=0.0)) == pytest.approx(1.0)
-    assert M.foot_skating_ratio(_feet_motion(60, speed=0.0, height=0.0)) == 0.0
-    assert M.foot_skating_ratio(_feet_motion(60, speed=3.0, height=0.08)) == 0.0  # above 5 cm: not in contact
-    assert M.foot_skating_ratio(_feet_motion(60, speed=0.4, height=0.0)) == 0.0  # under 0.5 m/s
+    assert Q.foot_skating_ratio(_feet_motion(60, speed=1.0, height=0.0)) == pytest.approx(1.0)
+    assert Q.foot_skating_ratio(_feet_motion(60, speed=0.0, height=0.0)) == 0.0
+    assert Q.foot_skating_ratio(_feet_motion(60, speed=3.0, height=0.08)) == 0.0  # above 5 cm: not in contact
+    assert Q.foot_skating_ratio(_feet_motion(60, speed=0.4, height=0.0)) == 0.0  # under 0.5 m/s
     # One foot sliding is enough for a frame to skate.
     one = _feet_motion(60, speed=1.0, height=0.0)
     one[0, :, sk.RIGHT_FOOT, 0] = 0.0
-    assert M.foot_skating_ratio(one) == pytest.approx(1.0)
+    assert Q.foot_skating_ratio(one) == pytest.approx(1.0)
 
 
 def test_skating_trimmed_versus_the_fixed_195_variant():
     # 100 sliding frames, then the motion stands still up to the 196-frame window.
     x = _feet_motion(sk.MAX_FRAMES, speed=1.0, height=0.0, moving=100)
-    assert M.foot_skating_ratio(x, [100]) == pytest.approx(1.0)
-    assert M.foot_skating_ratio(x, [100], trim_to_length=False) == pytest.approx(99 / 195)
+    assert Q.foot_skating_ratio(x, [100]) == pytest.approx(1.0)
+    assert Q.foot_skating_ratio(x, [100], trim_to_length=False) == pytest.approx(99 / 195)
     # Batched lengths give the same per-sample values as one at a time.
     batch = np.concatenate([x, _feet_motion(sk.MAX_FRAMES, 1.0, 0.0), _feet_motion(sk.MAX_FRAMES, 0.0, 0.0)])
-    ratios = M.foot_skating_ratios(batch, [100, 60, 196])
-    single = [M.foot_skating_ratios(batch[i : i + 1, :n], [n])[0] for i, n in enumerate([100, 60, 196])]
+    ratios = Q.foot_skating_ratios(batch, [100, 60, 196])
+    single = [Q.foot_skating_ratios(batch[i : i + 1, :n], [n])[0] for i, n in enumerate([100, 60, 196])]
     assert np.allclose(ratios, single) and np.allclose(ratios, [1.0, 1.0, 0.0])
 
 
@@ -235,7 +236,7 @@ def test_skating_matches_a_direct_transcription_of_the_reference():
     contact = (h[:, :, :-1] < 0.05) & (h[:, :, 1:] < 0.05)
     skating = (contact & (vel > 0.5) & (avg > 0.5)).any(1)
     expected = skating.sum(1) / skating.shape[1]
-    assert np.allclose(M.foot_skating_ratios(x, trim_to_length=False), expected)
+    assert np.allclose(Q.foot_skating_ratios(x, trim_to_length=False), expected)
     assert expected.max() > 0  # the case exercises skating frames
 
 

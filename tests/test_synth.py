@@ -12,7 +12,9 @@ import torch
 from maskcontrol.data.synth import captions as cap
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.data.synth import generator as synth
-from maskcontrol.motion.features import FEATURE_DIM, features_to_joints
+from maskcontrol.motion.quality import foot_skating_ratio
+from maskcontrol.motion.features import features_to_joints
+from maskcontrol.motion.feature_layout import FEATURE_DIM
 from maskcontrol.motion.kinematics import facing_forward
 from maskcontrol.data.synth.generator import Action, Program, Segment, Style
 
@@ -147,7 +149,7 @@ LOCOMOTION = [
 @pytest.mark.parametrize("segment", LOCOMOTION, ids=lambda s: s.action.kind)
 def test_locomotion_does_not_skate(segment):
     clip = _clip(segment)
-    assert synth.foot_skating_ratio(clip.joints) <= 0.02
+    assert foot_skating_ratio(clip.joints[None]) <= 0.02
 
 
 def test_random_clips_are_plausible():
@@ -242,7 +244,7 @@ def test_kicking_leg(side):
 
 def test_walking_while_waving_keeps_the_gait():
     clip = _clip(Segment(Action("walk", {"speed": 1.2}), 100, Action("wave", {"hand": "right"})))
-    assert synth.foot_skating_ratio(clip.joints) <= 0.02
+    assert foot_skating_ratio(clip.joints[None]) <= 0.02
     right, left = clip.joints[:, sk.RIGHT_WRIST, 1], clip.joints[:, sk.LEFT_WRIST, 1]
     assert right[30:70].min() > left[30:70].max()  # the right hand is up while the left arm swings
     assert all("right" in line.text and "wav" in line.text for line in clip.captions)

@@ -3,6 +3,7 @@
 import numpy as np
 import torch
 
+from maskcontrol.motion import feature_layout as layout
 from maskcontrol.motion import features as F
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.generation.guidance import SCHEDULES, OptimizationSchedule
@@ -52,7 +53,7 @@ def test_consistent_velocities_restore_the_datasets_velocity_channels(real_joint
     features, _ = F.joints_to_features(real_joints[:60], retarget=False)
     features = torch.as_tensor(features, dtype=torch.float64)
     scrambled = features.clone()
-    scrambled[:, F.LOCAL_VEL] = 0.0
+    scrambled[:, layout.LOCAL_VEL] = 0.0
     restored = F.with_consistent_velocities(scrambled)
     assert torch.allclose(restored[:-1], features[:-1], atol=1e-6)
     assert torch.equal(restored[-1], scrambled[-1])  # the last frame has no next frame to difference
@@ -76,7 +77,7 @@ def test_exact_edit_meets_reachable_targets_to_a_tenth_of_a_millimetre(real_feat
     controlled = weights > 0
     error = (reached - targets).norm(dim=-1)[controlled]
     assert float((joints - targets).norm(dim=-1)[controlled].max()) > 0.25 and float(error.max()) < 1e-4
-    untouched = torch.ones(F.FEATURE_DIM, dtype=torch.bool)
+    untouched = torch.ones(layout.FEATURE_DIM, dtype=torch.bool)
     untouched[EDITABLE_CHANNELS] = False
     assert torch.equal(edited[..., untouched], features[..., untouched])
     same = solve_edit(features, joints, weights, centres=12, width=3.0, ridge=1e-8)  # targets already met

@@ -20,7 +20,9 @@ from torch.utils.data import Dataset
 
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
-from maskcontrol.motion.features import FEATURE_DIM, Normalizer, features_to_joints
+from maskcontrol.files import load_npy
+from maskcontrol.motion.features import Normalizer, features_to_joints
+from maskcontrol.motion.feature_layout import FEATURE_DIM
 
 SPLITS = ("train", "val", "test")
 
@@ -86,7 +88,7 @@ def read_split(root: Path, split: str, *, min_frames: int = sk.MIN_FRAMES, max_f
         text_path = root / "texts" / f"{clip_id}.txt"
         if not motion_path.is_file() or not text_path.is_file():
             continue  # HumanML3D's split files list a few ids without files; the original loaders skip them too
-        features = np.load(motion_path, allow_pickle=False)
+        features = load_npy(motion_path)  # header-checked, never unpickled
         if features.ndim != 2 or features.shape[1] != FEATURE_DIM:
             raise InputError(f"{motion_path} has shape {features.shape}, expected (T, {FEATURE_DIM})")
         whole: list[Caption] = []
@@ -111,9 +113,11 @@ def read_split(root: Path, split: str, *, min_frames: int = sk.MIN_FRAMES, max_f
 def load_normalizer(root: Path) -> Normalizer:
     """The dataset's Mean.npy / Std.npy."""
     try:
-        return Normalizer(np.load(root / "Mean.npy"), np.load(root / "Std.npy"))
-    except (OSError, ValueError) as error:
+        return Normalizer(load_npy(root / "Mean.npy"), load_npy(root / "Std.npy"))
+    except InputError as error:
         raise InputError(f"cannot read Mean.npy/Std.npy of {root}: {error}") from None
+    except ValueError as error:  # Normalizer's own shape check
+        raise InputError(f"bad Mean.npy/Std.npy of {root}: {error}") from None
 
 
 class TextMotionDataset(Dataset):

@@ -65,7 +65,8 @@ from torch.utils.data import default_collate
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.models.config import MINILM_DIM, _Config, _check, _positive_int, _probability
 from maskcontrol.errors import InputError
-from maskcontrol.motion.features import FEATURE_DIM, FOOT_CONTACT, Normalizer
+from maskcontrol.motion.features import Normalizer
+from maskcontrol.motion.feature_layout import FEATURE_DIM, FOOT_CONTACT
 from maskcontrol.eval.metrics import matching_score, r_precision
 
 __all__ = [

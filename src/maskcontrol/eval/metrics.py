@@ -22,10 +22,10 @@ from typing import Literal
 import numpy as np
 import torch
 from scipy import linalg
-from scipy.ndimage import uniform_filter1d
 
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.motion.quality import ArrayLike, as_array, as_bool_array, as_joints, as_lengths
 
 __all__ = [
     "HSI_TASKS",
@@ -35,8 +35,6 @@ __all__ = [
     "diversity",
     "euclidean_distance_matrix",
     "fid",
-    "foot_skating_ratio",
-    "foot_skating_ratios",
     "frechet_distance",
     "gaussian_statistics",
     "hsi_constraint_error",
@@ -48,51 +46,8 @@ __all__ = [
     "r_precision",
 ]
 
-ArrayLike = np.ndarray | torch.Tensor
-
-
-def _array(x: ArrayLike | list | tuple, name: str, ndim: int | None = None) -> np.ndarray:
-    """Any array-like as float64 numpy (tensors are detached and moved to the CPU)."""
-    if isinstance(x, torch.Tensor):
-        x = x.detach().cpu().double().numpy()
-    a = np.asarray(x, dtype=np.float64)
-    if ndim is not None and a.ndim != ndim:
-        raise InputError(f"{name} must have {ndim} dimensions, got shape {tuple(a.shape)}")
-    return a
-
-
-def _bool_array(x: ArrayLike, name: str) -> np.ndarray:
-    if isinstance(x, torch.Tensor):
-        x = x.detach().cpu().numpy()
-    a = np.asarray(x)
-    if a.dtype != np.bool_:
-        a = a != 0
-    return a
-
-
-def _lengths(lengths: ArrayLike | list | None, batch: int, frames: int) -> np.ndarray:
-    """(B,) int64 lengths, defaulting to the full T; each must be in [1, T]."""
-    if lengths is None:
-        return np.full(batch, frames, dtype=np.int64)
-    if isinstance(lengths, torch.Tensor):
-        lengths = lengths.detach().cpu().numpy()
-    out = np.asarray(lengths).astype(np.int64).reshape(-1)
-    if out.shape != (batch,):
-        raise InputError(f"lengths must hold one value per sample ({batch}), got shape {out.shape}")
-    if (out < 1).any() or (out > frames).any():
-        raise InputError(f"lengths must be in [1, {frames}], got min {out.min()} max {out.max()}")
-    return out
-
-
 def _rng(rng: np.random.Generator | int | None) -> np.random.Generator:
     return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-
-
-def _joints(x: ArrayLike, name: str) -> np.ndarray:
-    a = _array(x, name)
-    if a.ndim != 4 or a.shape[2:] != (sk.NUM_JOINTS, 3):
-        raise InputError(f"{name} must have shape (B, T, {sk.NUM_JOINTS}, 3), got {tuple(a.shape)}")
-    return a
 
 
 # ============================================================================================================
@@ -106,7 +61,7 @@ def euclidean_distance_matrix(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     The T2M formula sqrt(|a|^2 - 2 a.b + |b|^2), clamped at 0 before the root (the reference can return NaN
     for a tiny negative value; here it returns 0).
     """
-    a, b = _array(a, "a"), _array(b, "b")
+    a, b = as_array(a, "a"), as_array(b, "b")
     squared = (
         (a**2).sum(-1)[..., :, None] - 2.0 * a @ np.swapaxes(b, -1, -2) + (b**2).sum(-1)[..., None, :]
     )
@@ -115,7 +70,7 @@ def euclidean_distance_matrix(a: ArrayLike, b: ArrayLike) -> np.ndarray:
 
 def gaussian_statistics(embeddings: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Mean (D,) and covariance (D, D) of embeddings (N, D): `mean(axis=0)`, `np.cov(rowvar=False)`."""
-    x = _array(embeddings, "embeddings", ndim=2)
+    x = as_array(embeddings, "embeddings", ndim=2)
     if x.shape[0] < 2:
         raise InputError(f"a covariance needs at least 2 embeddings, got {x.shape[0]}")
     return x.mean(axis=0), np.cov(x, rowvar=False)
@@ -131,8 +86,8 @@ def frechet_distance(
     both covariances and the root retaken; an imaginary part is dropped when the diagonal's is below 1e-3,
     otherwise a ValueError is raised.
     """
-    mu1, mu2 = np.atleast_1d(_array(mu1, "mu1")), np.atleast_1d(_array(mu2, "mu2"))
-    sigma1, sigma2 = np.atleast_2d(_array(sigma1, "sigma1")), np.atleast_2d(_array(sigma2, "sigma2"))
+    mu1, mu2 = np.atleast_1d(as_array(mu1, "mu1")), np.atleast_1d(as_array(mu2, "mu2"))
+    sigma1, sigma2 = np.atleast_2d(as_array(sigma1, "sigma1")), np.atleast_2d(as_array(sigma2, "sigma2"))
     if mu1.shape != mu2.shape or sigma1.shape != sigma2.shape or sigma1.shape != mu1.shape * 2:
         raise InputError(
             f"mismatched Gaussian statistics: means {mu1.shape} / {mu2.shape}, covariances "
@@ -179,7 +134,7 @@ def r_precision(
     text scores a hit at k when its own motion is among the k nearest. Entry k-1 is the hit rate at k over all
     rows of the full batches. Random embeddings give about k / batch.
     """
-    text, motion = _array(text_embeddings, "text", 2), _array(motion_embeddings, "motion", 2)
+    text, motion = as_array(text_embeddings, "text", 2), as_array(motion_embeddings, "motion", 2)
     text, motion = _full_batches(text, motion, batch)
     if not 1 <= top_k <= batch:
         raise InputError(f"top_k must be in [1, {batch}], got {top_k}")
@@ -196,7 +151,7 @@ def matching_score(
     The reference sums the trace of each batch's distance matrix and divides by the number of samples; with
     `batch` given, only the full batches count (as with its drop_last loader), otherwise every row does.
     """
-    text, motion = _array(text_embeddings, "text", 2), _array(motion_embeddings, "motion", 2)
+    text, motion = as_array(text_embeddings, "text", 2), as_array(motion_embeddings, "motion", 2)
     if batch is not None:
         text, motion = (x.reshape(-1, x.shape[-1]) for x in _full_batches(text, motion, batch))
     if text.shape != motion.shape or text.shape[0] == 0:
@@ -216,7 +171,7 @@ def diversity(
     Diversity = mean_i |x[a_i] - x[b_i]| (a_i may equal b_i). MoMask/MaskControl use S = `pairs` = 300 when
     N > 300 and S = `small_set_pairs` = 100 otherwise. Needs N >= S (the reference asserts N > S).
     """
-    x = _array(embeddings, "embeddings", ndim=2)
+    x = as_array(embeddings, "embeddings", ndim=2)
     n = x.shape[0]
     times = pairs if n > pairs else small_set_pairs
     if n < times:
@@ -236,7 +191,7 @@ def multimodality(
     replacement, shared by every text) and MModality = mean over texts and pairs of |x[n, a_i] - x[n, b_i]|.
     The protocol uses R = 30 generations per text and 10 pairs.
     """
-    x = _array(embeddings, "embeddings", ndim=3)
+    x = as_array(embeddings, "embeddings", ndim=3)
     if x.shape[1] < pairs:
         raise InputError(f"multimodality draws {pairs} of the {x.shape[1]} repeats per text; generate more")
     g = _rng(rng)
@@ -278,14 +233,14 @@ def control_errors(
         loc_fail_50cm / loc_fail_20cm: fraction of the sample's locations with e > threshold;
         avg_err: mean e over the sample's locations, metres.
     """
-    pred, target = _joints(pred_joints, "pred_joints"), _joints(target_joints, "target_joints")
+    pred, target = as_joints(pred_joints, "pred_joints"), as_joints(target_joints, "target_joints")
     if pred.shape != target.shape:
         raise InputError(f"pred_joints {pred.shape} and target_joints {target.shape} differ in shape")
     b, t = pred.shape[:2]
-    m = _bool_array(mask, "mask")
+    m = as_bool_array(mask, "mask")
     if m.shape != (b, t, sk.NUM_JOINTS):
         raise InputError(f"mask must have shape {(b, t, sk.NUM_JOINTS)}, got {m.shape}")
-    n_frames = _lengths(lengths, b, t)
+    n_frames = as_lengths(lengths, b, t)
     m = m & (np.arange(t)[None, :] < n_frames[:, None])[..., None]  # (B, T, 22)
     dist = np.linalg.norm(np.where(m[..., None], pred - target, 0.0), axis=-1)  # (B, T, 22)
     if reduction == "frame":
@@ -326,15 +281,15 @@ def per_joint_errors(
         {joint_name: {"frames": n controlled frames, "mean": mean L2 error (m), "max": max L2 error (m),
         "share_over_50cm": fraction of its controlled frames with error > 0.5 m}}, joints in id order.
     """
-    pred, target = _array(pred_joints, "pred_joints", 3), _array(target_joints, "target_joints", 3)
-    m = _bool_array(mask, "mask")
+    pred, target = as_array(pred_joints, "pred_joints", 3), as_array(target_joints, "target_joints", 3)
+    m = as_bool_array(mask, "mask")
     if pred.shape != target.shape or pred.shape[1:] != (sk.NUM_JOINTS, 3) or m.shape != pred.shape[:2]:
         raise InputError(
             f"need pred/target (T, {sk.NUM_JOINTS}, 3) and mask (T, {sk.NUM_JOINTS}); got {pred.shape}, "
             f"{target.shape}, {m.shape}"
         )
     t = pred.shape[0]
-    n = t if length is None else int(_lengths([length], 1, t)[0])
+    n = t if length is None else int(as_lengths([length], 1, t)[0])
     m = m.copy()
     m[n:] = False
     dist = np.linalg.norm(pred - target, axis=-1)  # (T, 22)
@@ -351,53 +306,8 @@ def per_joint_errors(
 
 
 # ============================================================================================================
-# Motion quality: foot skating, acceleration
+# Motion quality: acceleration (foot skating: motion.quality)
 # ============================================================================================================
-
-
-def foot_skating_ratios(
-    joints: ArrayLike,
-    lengths: ArrayLike | list | None = None,
-    *,
-    fps: float = sk.FPS,
-    height: float = 0.05,
-    speed: float = 0.5,
-    window: int = 5,
-    trim_to_length: bool = True,
-) -> np.ndarray:
-    """Per-sample foot skating ratio (B,) of joints (B, T, 22, 3) (GMD `calculate_skating_ratio`).
-
-    For each foot (sk.LEFT_FOOT, sk.RIGHT_FOOT) and frame pair (t, t+1): horizontal speed
-    v_t = |Δ(x, z)| * fps (m/s); smoothed speed = `uniform_filter1d(v, size=window, mode="constant")` (zeros
-    beyond the ends); contact = height y < `height` at both t and t+1. The foot skates at t when in contact,
-    v_t > `speed` and the smoothed speed > `speed`. A frame pair skates when either foot does.
-
-    trim_to_length=True (ProgMoGen, and our default): each motion is cut to its length L first and the ratio
-    is skating pairs / (L - 1). trim_to_length=False (the authors' OmniControl/MaskControl code): the whole
-    padded tensor is measured and divided by T - 1 (195 for the 196-frame window), `lengths` ignored.
-    """
-    x = _joints(joints, "joints")
-    b, t = x.shape[:2]
-    if t < 2:
-        raise InputError(f"foot skating needs at least 2 frames, got {t}")
-    n = _lengths(lengths, b, t) if trim_to_length else np.full(b, t, dtype=np.int64)
-    if (n < 2).any():
-        raise InputError("foot skating needs lengths of at least 2 frames")
-    feet = x[:, :, list(sk.FEET)]  # (B, T, 2, 3)
-    valid = np.arange(t - 1)[None, :] < (n - 1)[:, None]  # (B, T-1) frame pairs inside the length
-    vel = np.linalg.norm(feet[:, 1:, :, [0, 2]] - feet[:, :-1, :, [0, 2]], axis=-1) * fps  # (B, T-1, 2)
-    vel = np.where(valid[..., None], vel, 0.0)  # zeros past the length == the trimmed filter's zero padding
-    vel_avg = uniform_filter1d(vel, size=window, axis=1, mode="constant", origin=0)
-    low = feet[..., 1] < height  # (B, T, 2)
-    contact = low[:, :-1] & low[:, 1:] & valid[..., None]  # (B, T-1, 2)
-    skating = (contact & (vel > speed) & (vel_avg > speed)).any(-1)  # (B, T-1)
-    return skating.sum(-1) / (n - 1)
-
-
-def foot_skating_ratio(joints: ArrayLike, lengths: ArrayLike | list | None = None, **options) -> float:
-    """Mean over samples of `foot_skating_ratios` (same arguments: the keyword `options` are its fps,
-    height, speed, window and trim_to_length)."""
-    return float(foot_skating_ratios(joints, lengths, **options).mean())
 
 
 def max_acceleration(
@@ -409,9 +319,9 @@ def max_acceleration(
     max over frames and joints; then the mean over samples. Units m/frame^2 as in ProgMoGen (no fps scaling);
     pass `fps` (e.g. 20) to get m/s^2 (multiplied by fps^2).
     """
-    x = _joints(joints, "joints")
+    x = as_joints(joints, "joints")
     b, t = x.shape[:2]
-    n = _lengths(lengths, b, t)
+    n = as_lengths(lengths, b, t)
     if (n < 3).any():
         raise InputError("max acceleration needs lengths of at least 3 frames")
     acc = np.linalg.norm(x[:, 2:] - 2.0 * x[:, 1:-1] + x[:, :-2], axis=-1)  # (B, T-2, 22)
@@ -444,7 +354,7 @@ def _keyframes(n: np.ndarray) -> np.ndarray:
 def _head_height_errors(x: np.ndarray, n: np.ndarray, targets: ArrayLike | None) -> np.ndarray:
     if targets is None:
         raise InputError("the head_height task needs targets: (B, 3) head heights at frames 0, L//2, L-1")
-    goal = _array(targets, "targets")
+    goal = as_array(targets, "targets")
     if goal.shape != (x.shape[0], 3):
         raise InputError(f"head_height targets must have shape ({x.shape[0]}, 3), got {goal.shape}")
     rows = np.arange(x.shape[0])[:, None]
@@ -471,9 +381,9 @@ def hsi_constraint_error(
         frames. ProgMoGen averages over the full padded tensor (trim_to_length=False, the default); with
         trim_to_length=True only frames < L count.
     """
-    x = _joints(joints, "joints")
+    x = as_joints(joints, "joints")
     b, t = x.shape[:2]
-    n = _lengths(lengths, b, t)
+    n = as_lengths(lengths, b, t)
     if task == "head_height":
         return _head_height_errors(x, n, targets).mean(-1)
     if task == "overhead_barrier":
@@ -502,7 +412,7 @@ def hsi_constraint_error(
 def constraint_metrics(violations: ArrayLike, threshold: float = 0.0) -> dict[str, float]:
     """Generic constraint summary of per-sample violations (B,): constraint_error = mean violation,
     unsuccessful_rate = fraction of samples with violation > threshold."""
-    v = _array(violations, "violations").reshape(-1)
+    v = as_array(violations, "violations").reshape(-1)
     if v.size == 0:
         raise InputError("constraint_metrics needs at least one sample")
     return {"constraint_error": float(v.mean()), "unsuccessful_rate": float((v > threshold).mean())}
@@ -525,8 +435,8 @@ def hsi_metrics(
     """
     errors = hsi_constraint_error(task, joints, lengths, targets, trim_to_length=trim_to_length)
     if task == "head_height":
-        x = _joints(joints, "joints")
-        per_key = _head_height_errors(x, _lengths(lengths, x.shape[0], x.shape[1]), targets)
+        x = as_joints(joints, "joints")
+        per_key = _head_height_errors(x, as_lengths(lengths, x.shape[0], x.shape[1]), targets)
         return {
             "constraint_error": float(errors.mean()),
             "unsuccessful_rate": float((per_key >= HEAD_HEIGHT_TOLERANCE).any(-1).mean()),
@@ -545,7 +455,7 @@ def confidence_interval(values: ArrayLike | list) -> tuple[np.ndarray | float, n
     MoMask `get_metric_statistics`: np.std with ddof=0 (population std), R = number of repeats (20 in MoMask,
     10 in MaskControl). Scalars are returned for 1-D input.
     """
-    v = _array(values, "values")
+    v = as_array(values, "values")
     if v.ndim == 0 or v.shape[0] == 0:
         raise InputError("confidence_interval needs a non-empty sequence of repeats")
     mean = v.mean(axis=0)

@@ -11,7 +11,6 @@ File formats
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,9 +20,9 @@ import torch
 
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
+from maskcontrol.files import load_npy, read_json
 
 MAX_SPEC_BYTES = 20 * 1024 * 1024  # refuse larger control files
-MAX_COORDINATE = 1000.0  # metres; anything larger is a unit mistake
 
 
 @dataclass
@@ -95,8 +94,8 @@ class ControlSignal:
             frame, joint = np.argwhere(partial)[0]
             raise InputError(f"control target at frame {frame}, joint {sk.JOINT_NAMES[joint]} is partly NaN")
         mask = np.isfinite(dense).all(-1)
-        if (np.abs(np.nan_to_num(dense)) > MAX_COORDINATE).any():
-            raise InputError(f"control targets must be within +-{MAX_COORDINATE:g} m")
+        if (np.abs(np.nan_to_num(dense)) > sk.MAX_COORDINATE).any():
+            raise InputError(f"control targets must be within +-{sk.MAX_COORDINATE:g} m")
         w = mask.astype(np.float32) if weights is None else np.where(mask, weights, 0.0)
         return cls(np.nan_to_num(dense, nan=0.0), mask, w)
 
@@ -117,8 +116,8 @@ def _position(value, what: str) -> list[float]:
     if not isinstance(value, list | tuple) or len(value) != 3:
         raise InputError(f"{what} must be a list of 3 numbers [x, y, z]")
     xyz = [_number(v, what) for v in value]
-    if max(abs(v) for v in xyz) > MAX_COORDINATE:
-        raise InputError(f"{what} must be within +-{MAX_COORDINATE:g} m (positions are in metres)")
+    if max(abs(v) for v in xyz) > sk.MAX_COORDINATE:
+        raise InputError(f"{what} must be within +-{sk.MAX_COORDINATE:g} m (positions are in metres)")
     return xyz
 
 
@@ -212,25 +211,13 @@ def load_control(path: str | Path, *, length: int | None = None, max_frames: int
         raise InputError(f"control file {path} is larger than {MAX_SPEC_BYTES // (1024 * 1024)} MB")
     suffix = path.suffix.lower()
     if suffix == ".json":
-        try:
-            spec = json.loads(path.read_text(encoding="utf-8"))
-        except ValueError as error:  # JSONDecodeError, UnicodeDecodeError, an integer of > 4300 digits
-            message = " ".join(str(error).split())[:200]
-            raise InputError(f"control file {path} is not valid JSON: {message}") from None
-        except RecursionError:
-            raise InputError(f"control file {path} is nested too deeply") from None
+        spec = read_json(path, "control file", max_bytes=MAX_SPEC_BYTES)
         signal = control_from_spec(spec, length=length, max_frames=max_frames)
     elif suffix == ".npy":
-        from maskcontrol.motion.io import check_npy_header
-
         try:
-            check_npy_header(path)  # a header that declares more data than the file holds is refused unread
+            dense = load_npy(path)  # a header that declares more data than the file holds is refused unread
         except InputError as error:
             raise InputError(f"cannot read control array {error}") from None
-        try:
-            dense = np.load(path, allow_pickle=False)
-        except (OSError, ValueError, EOFError) as error:
-            raise InputError(f"cannot read control array {path}: {error}") from None
         if not np.issubdtype(dense.dtype, np.number):
             raise InputError(f"control array {path} must hold numbers, got dtype {dense.dtype}")
         signal = ControlSignal.from_dense(dense)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from maskcontrol.motion import feature_layout as layout
 from maskcontrol.motion import features as F
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import Normalizer
@@ -26,7 +27,7 @@ from maskcontrol.models.tokenizer import MotionTokenizer
 # Channels the kinematics (`features_to_joints`) read besides the root's yaw rate, which the edit leaves alone
 # (the edit writes exactly these).
 EDITABLE_CHANNELS = torch.cat([torch.arange(group.start, group.stop)
-                               for group in (F.ROOT_LIN_VEL, F.ROOT_HEIGHT, F.RIC)])
+                               for group in (layout.ROOT_LIN_VEL, layout.ROOT_HEIGHT, layout.RIC)])
 
 
 def bump_basis(frames: int, centres: int, width: float) -> Tensor:
@@ -104,14 +105,14 @@ def solve_edit(
     c_height = torch.cholesky_solve(g_height[..., None], chol)[..., 0]  # (B, J, M): root height or ric y
 
     # Bump weights per feature channel (B, M, 263); joints without a target keep theirs at zero.
-    coefficients = torch.zeros(batch, centres, F.FEATURE_DIM, dtype=dtype, device=b.device)
-    coefficients[..., F.ROOT_LIN_VEL.start] = c_root[:, :centres]
-    coefficients[..., F.ROOT_LIN_VEL.start + 1] = c_root[:, centres:]
+    coefficients = torch.zeros(batch, centres, layout.FEATURE_DIM, dtype=dtype, device=b.device)
+    coefficients[..., layout.ROOT_LIN_VEL.start] = c_root[:, :centres]
+    coefficients[..., layout.ROOT_LIN_VEL.start + 1] = c_root[:, centres:]
     for index, joint in enumerate(used.tolist()):
         if joint == sk.PELVIS:
-            coefficients[..., F.ROOT_HEIGHT.start] = c_height[:, index]
+            coefficients[..., layout.ROOT_HEIGHT.start] = c_height[:, index]
             continue
-        x, y, z = (F.RIC.start + 3 * (joint - 1) + axis for axis in range(3))
+        x, y, z = (layout.RIC.start + 3 * (joint - 1) + axis for axis in range(3))
         coefficients[..., x] = c_offset[:, index, :centres]
         coefficients[..., y] = c_height[:, index]
         coefficients[..., z] = c_offset[:, index, centres:]

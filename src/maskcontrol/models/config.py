@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Any, Self
 
 from maskcontrol.motion import skeleton as sk
-from maskcontrol.motion.features import FEATURE_DIM, RIC
+from maskcontrol.motion.feature_layout import FEATURE_DIM, RIC
 
 MINILM_DIM = 384  # sentence vector size of our default text encoder (all-MiniLM-L6-v2)
 CLIP_DIM = 512  # sentence vector size of CLIP ViT-B/32, the encoder the MoMask/MaskControl releases use

@@ -29,7 +29,7 @@ from einops import rearrange
 from torch import Tensor, nn
 
 from maskcontrol.models.config import TokenizerConfig
-from maskcontrol.motion.features import RIC
+from maskcontrol.motion.feature_layout import RIC
 
 
 @dataclass

@@ -1,14 +1,4 @@
-"""The HumanML3D 263-d motion representation: joints <-> features, and feature normalisation.
-
-Layout per feature frame t (of T-1 for T joint frames), J = 22:
-  [0]        root angular velocity about Y (half-angle of the yaw change t -> t+1)
-  [1:3]      root linear velocity (x, z) in the root's facing frame
-  [3]        root height
-  [4:67]     ric: joints 1..21 relative to the root in XZ, rotated to face +Z
-  [67:193]   local rotations of joints 1..21, continuous 6D
-  [193:259]  velocities of all 22 joints in the root's facing frame
-  [259:263]  foot contacts [left ankle, left foot, right ankle, right foot]
-"""
+"""The HumanML3D 263-d motion representation: joints <-> features (layout in `feature_layout`), normalisation."""
 
 from __future__ import annotations
 
@@ -23,7 +13,17 @@ from torch import Tensor
 
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
-from maskcontrol.files import atomic_write
+from maskcontrol.files import atomic_write, load_npy
+from maskcontrol.motion.feature_layout import (
+    FEATURE_DIM,
+    FOOT_CONTACT,
+    LOCAL_VEL,
+    RIC,
+    ROOT_HEIGHT,
+    ROOT_LIN_VEL,
+    ROOT_ROT_VEL,
+    ROT6D,
+)
 from maskcontrol.motion.kinematics import (
     facing_forward,
     forward_kinematics,
@@ -32,16 +32,6 @@ from maskcontrol.motion.kinematics import (
     root_rotations,
 )
 from maskcontrol.motion.quaternion import cont6d_to_quat, qbetween, qinv, qmul, qrot, quat_to_cont6d
-
-FEATURE_DIM = 263
-ROOT_ROT_VEL = slice(0, 1)
-ROOT_LIN_VEL = slice(1, 3)
-ROOT_HEIGHT = slice(3, 4)
-RIC = slice(4, 4 + (sk.NUM_JOINTS - 1) * 3)  # 4:67
-ROT6D = slice(RIC.stop, RIC.stop + (sk.NUM_JOINTS - 1) * 6)  # 67:193
-LOCAL_VEL = slice(ROT6D.stop, ROT6D.stop + sk.NUM_JOINTS * 3)  # 193:259
-FOOT_CONTACT = slice(LOCAL_VEL.stop, LOCAL_VEL.stop + 4)  # 259:263
-assert FOOT_CONTACT.stop == FEATURE_DIM
 
 FOOT_CONTACT_THRESHOLD = 0.002  # squared per-frame displacement (m^2) under which a foot joint is in contact
 
@@ -285,16 +275,10 @@ class Normalizer:
 
     @classmethod
     def load(cls, path: str | Path) -> Normalizer:
-        from maskcontrol.motion.io import check_npy_header
-
         try:
-            check_npy_header(Path(path))  # refuses a header declaring more data than the file holds, unread
+            stacked = load_npy(path)  # refuses a header declaring more data than the file holds, unread
         except InputError as error:
             raise InputError(f"cannot read normalizer {error}") from None
-        try:
-            stacked = np.load(Path(path), allow_pickle=False)
-        except (OSError, ValueError, EOFError) as error:
-            raise InputError(f"cannot read normalizer {path}: {' '.join(str(error).split())[:200]}") from None
         if stacked.shape != (2, FEATURE_DIM) or stacked.dtype.kind not in "fiu":
             raise InputError(f"normalizer file {path} must hold a numeric array of shape (2, {FEATURE_DIM})")
         return cls(stacked[0], stacked[1])

@@ -2,8 +2,7 @@
 
 `convert_motion` is what `maskcontrol convert IN --to {joints,features,bvh} -o OUT [--fps F]` calls.
 
-Conventions: joints in metres, Y up, at 20 fps (HumanML3D). A `.npy` file holding an array of shape (T, 22, 3)
-    is
+Conventions: joints in metres, Y up, at 20 fps (HumanML3D). A `.npy` file holding an array of shape (T, 22, 3) is
 joints, one of shape (T, 263) is features (raw, not normalised); a leading batch axis of size 1 is accepted. A
 `.npy` input is taken to be at 20 fps unless told otherwise; a `.bvh` file states its own frame rate and is
 resampled to 20 fps on reading. Every file is written atomically (a temporary file in the same folder, then
@@ -13,8 +12,6 @@ renamed), so a failed save never leaves a partial file.
 from __future__ import annotations
 
 import io
-import math
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -25,8 +22,9 @@ import torch
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.bvh import read_bvh, resample_joints, write_bvh
 from maskcontrol.errors import InputError
-from maskcontrol.motion.features import FEATURE_DIM, features_to_joints, joints_to_features
-from maskcontrol.files import atomic_write
+from maskcontrol.motion.features import features_to_joints, joints_to_features
+from maskcontrol.motion.feature_layout import FEATURE_DIM
+from maskcontrol.files import atomic_write, load_npy
 
 MotionKind = Literal["joints", "features", "bvh"]
 TARGETS: tuple[str, ...] = ("joints", "features", "bvh")
@@ -60,59 +58,6 @@ def _check_finite_numeric(array: np.ndarray, source: str) -> None:
         raise InputError(f"{source}: contains NaN or infinite values")
 
 
-def check_npy_header(path: Path) -> None:
-    """InputError unless `path` is a .npy file whose header declares no more data than the file holds.
-
-    np.load allocates the declared shape before reading, so a 100-byte file declaring (10**11, 22, 3) would
-    raise MemoryError (or exhaust memory): the header is read and checked first. Object (pickled) arrays pass
-    here; `np.load(allow_pickle=False)` refuses them.
-    """
-    path = Path(path)
-    size = path.stat().st_size
-    if size == 0:
-        raise InputError(f"{path}: the file is empty")
-    with path.open("rb") as stream:
-        if stream.read(6) != b"\x93NUMPY":
-            raise InputError(f"{path}: not a readable .npy array (no NumPy header; save arrays with np.save)")
-        stream.seek(0)
-        try:
-            version = np.lib.format.read_magic(stream)
-            fmt = np.lib.format
-            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
-            shape, _, dtype = read(stream)
-        except (ValueError, EOFError, SyntaxError, TypeError, OverflowError, MemoryError) as error:
-            message = " ".join(str(error).split())[:150]
-            raise InputError(f"{path}: not a readable .npy array (bad header: {message})") from None
-        data_bytes = size - stream.tell()
-    if dtype.hasobject:
-        return
-    declared = math.prod(int(n) for n in shape) * dtype.itemsize
-    if declared > data_bytes:
-        raise InputError(
-            f"{path}: not a readable .npy array (truncated or corrupt: the header declares shape "
-            f"{tuple(shape)} of {dtype}, {declared} bytes, the file holds {data_bytes})"
-        )
-
-
-def _load_npy(path: Path) -> np.ndarray:
-    check_npy_header(path)
-    try:
-        array = np.load(path, allow_pickle=False)
-    except ValueError as error:
-        message = str(error)
-        if "allow_pickle" in message or "pickle" in message.lower():
-            raise InputError(
-                f"{path}: holds pickled Python objects, which are not loaded for safety; "
-                "save a plain numeric array with np.save"
-            ) from None
-        raise InputError(f"{path}: not a readable .npy array (truncated or corrupt: {message})") from None
-    except (EOFError, OSError, zipfile.BadZipFile) as error:
-        raise InputError(f"{path}: not a readable .npy array (truncated or corrupt: {error})") from None
-    if not isinstance(array, np.ndarray):
-        raise InputError(f"{path}: expected a single array saved with np.save, not an archive")
-    return array
-
-
 def _classify(array: np.ndarray, source: str) -> tuple[Literal["joints", "features"], np.ndarray]:
     shape = tuple(array.shape)
     if array.ndim == 4 and shape[0] == 1 and shape[2:] == (sk.NUM_JOINTS, 3):
@@ -136,13 +81,11 @@ def _classify(array: np.ndarray, source: str) -> tuple[Literal["joints", "featur
 
 
 def _check_range(joints: np.ndarray, source: str) -> np.ndarray:
-    """Joints finite and within +-MAX_COORDINATE metres (larger is a unit mistake, and overflows float32)."""
-    from maskcontrol.generation.control import MAX_COORDINATE
-
+    """Joints finite and within +-sk.MAX_COORDINATE metres (larger is a unit mistake, and overflows float32)."""
     if not np.isfinite(joints).all():
         raise InputError(f"{source}: the joint positions contain NaN or infinite values")
-    if joints.size and np.abs(joints).max() > MAX_COORDINATE:
-        raise InputError(f"{source}: joint positions must be within +-{MAX_COORDINATE:g} m (metres, Y up), "
+    if joints.size and np.abs(joints).max() > sk.MAX_COORDINATE:
+        raise InputError(f"{source}: joint positions must be within +-{sk.MAX_COORDINATE:g} m (metres, Y up), "
                          f"got {np.abs(joints).max():.3g}")
     return joints
 
@@ -179,7 +122,7 @@ def load_motion(path: str | Path, *, fps: float | None = None) -> LoadedMotion:
             raise InputError(f"{path}: fps applies to .npy inputs only; a .bvh file gives its own Frame Time")
         joints = _check_range(read_bvh(path), str(path)).astype(np.float32)
         return LoadedMotion(joints, _features_of(joints), "bvh")
-    kind, array = _classify(_load_npy(path), str(path))
+    kind, array = _classify(load_npy(path), str(path))
     array = array.astype(np.float64)
     resample = fps is not None and abs(fps - sk.FPS) > 1e-9
     if kind == "features":

@@ -12,6 +12,7 @@ NUM_JOINTS = 22
 MIN_FRAMES = 40  # shortest clip HumanML3D keeps
 MAX_FRAMES = 196  # longest motion the models generate in one window
 UNIT_LENGTH = 4  # frames per motion token (temporal downsampling of the tokenizer)
+MAX_COORDINATE = 1000.0  # metres; a position farther from the origin is a unit mistake (and overflows fp16)
 
 # Joint ids, SMPL order.
 PELVIS = 0

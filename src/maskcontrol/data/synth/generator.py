@@ -43,6 +43,7 @@ from scipy.ndimage import distance_transform_edt, gaussian_filter1d, uniform_fil
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.data.synth.captions import CaptionLine, describe
 from maskcontrol.errors import InputError
+from maskcontrol.motion.quality import foot_skating_ratio
 
 GENERATOR_VERSION = "1.1"
 FPS = sk.FPS
@@ -2361,29 +2362,9 @@ def synthesize_dataset(out_dir: str | os.PathLike[str], n: int, seed: int = 0,
 # ------------------------------------------------------------------------------------------------------------
 # Dataset statistics
 
-SKATE_HEIGHT = 0.05  # m: a foot below this height is on the ground
-SKATE_SPEED = 0.5  # m/s: a grounded foot moving faster than this skates
 LOCOMOTION_SPEED = 0.5  # m/s: clips whose mean root speed reaches this count as locomotion in the statistics
 _LENGTH_BINS = (40, 60, 80, 100, 120, 140, 160, 180, 200)
 _SPEED_BINS = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 100.0)
-
-
-def foot_skating_ratio(joints: np.ndarray, fps: float = FPS) -> float:
-    """Fraction of frame transitions in which a foot skates (the OmniControl / MaskControl definition).
-
-    joints (T, 22, 3), Y up, floor at 0. A transition t -> t+1 skates for a foot (left_foot / right_foot) when
-    the foot is below 5 cm at both frames, its horizontal speed exceeds 0.5 m/s, and so does its speed
-    averaged over a 5-frame window; the ratio counts transitions where either foot skates.
-    """
-    feet = np.asarray(joints, dtype=np.float64)[:, list(sk.FEET)]  # (T, 2, 3)
-    if len(feet) < 2:
-        return 0.0
-    speed = np.linalg.norm(feet[1:, :, [0, 2]] - feet[:-1, :, [0, 2]], axis=-1) * fps  # (T-1, 2)
-    mean_speed = uniform_filter1d(speed, size=5, axis=0, mode="constant")
-    height = feet[:, :, 1]
-    grounded = (height[:-1] < SKATE_HEIGHT) & (height[1:] < SKATE_HEIGHT)
-    skating = grounded & (speed > SKATE_SPEED) & (mean_speed > SKATE_SPEED)
-    return float(skating.any(axis=1).mean())
 
 
 def _histogram(values: Sequence[float], edges: Sequence[float]) -> dict[str, int]:
@@ -2400,7 +2381,9 @@ def dataset_stats(directory: str | os.PathLike[str]) -> dict:
     """
     import torch
 
-    from maskcontrol.motion.features import ROOT_LIN_VEL, features_to_joints
+    from maskcontrol.motion.features import features_to_joints
+
+    from maskcontrol.motion.feature_layout import ROOT_LIN_VEL
 
     root = Path(directory)
     vectors = root / "new_joint_vecs"
@@ -2424,7 +2407,7 @@ def dataset_stats(directory: str | os.PathLike[str]) -> dict:
         speed = float(np.linalg.norm(features[:, ROOT_LIN_VEL], axis=-1).mean() * FPS)
         speeds.append(speed)
         joints = features_to_joints(torch.from_numpy(features.astype(np.float64))).numpy()
-        ratio = foot_skating_ratio(joints)
+        ratio = foot_skating_ratio(joints[None])
         skating_all.append(ratio)
         if speed >= LOCOMOTION_SPEED:
             skating_locomotion.append(ratio)
