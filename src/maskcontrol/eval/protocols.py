@@ -61,6 +61,7 @@ import torch
 from scipy.linalg import LinAlgWarning
 
 from maskcontrol.eval import metrics as M
+from maskcontrol.motion.quality import foot_skating_ratio
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.generation.control import ControlSignal
 from maskcontrol.data.control_masks import cross_combinations, sample_eval_mask
@@ -562,7 +563,7 @@ def _row_metrics(
             out["multimodality"] = M.multimodality(np.concatenate(rows.mm_embeddings), MULTIMODALITY_PAIRS,
                                                    rng=rng_seed)
     if "quality" in groups:
-        out["foot_skating"] = M.foot_skating_ratio(joints, lengths)
+        out["foot_skating"] = foot_skating_ratio(joints, lengths)
         out["max_acceleration"] = M.max_acceleration(joints, lengths)
     if "control" in groups and masks is not None:
         out.update(M.control_errors(joints, gt_joints, masks, lengths))

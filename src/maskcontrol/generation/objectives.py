@@ -54,7 +54,7 @@ import torch
 from torch import Tensor
 
 from maskcontrol.motion import skeleton as sk
-from maskcontrol.generation.control import MAX_COORDINATE, MAX_SPEC_BYTES, ControlSignal, validate_length
+from maskcontrol.generation.control import MAX_SPEC_BYTES, ControlSignal, validate_length
 from maskcontrol.errors import InputError
 
 PENALTIES = ("squared", "linear")
@@ -178,8 +178,8 @@ def _number(value, what: str) -> float:
 
 def _coordinate(value, what: str) -> float:
     number = _number(value, what)
-    if abs(number) > MAX_COORDINATE:
-        raise InputError(f"{what} must be within +-{MAX_COORDINATE:g} m (positions are in metres)")
+    if abs(number) > sk.MAX_COORDINATE:
+        raise InputError(f"{what} must be within +-{sk.MAX_COORDINATE:g} m (positions are in metres)")
     return number
 
 
@@ -494,8 +494,8 @@ class JointTargets(BaseObjective):
             raise InputError("joint targets and weights must be finite where the mask is set")
         if (weights < 0).any():
             raise InputError("joint target weights must be >= 0")
-        if targets.abs().max() > MAX_COORDINATE if targets.numel() else False:
-            raise InputError(f"joint targets must be within +-{MAX_COORDINATE:g} m")
+        if targets.abs().max() > sk.MAX_COORDINATE if targets.numel() else False:
+            raise InputError(f"joint targets must be within +-{sk.MAX_COORDINATE:g} m")
         object.__setattr__(self, "targets", targets)
         object.__setattr__(self, "mask", mask)
         object.__setattr__(self, "weights", torch.where(mask, weights, torch.zeros(())))
