@@ -38,12 +38,12 @@ def tiny_model(folder: Path) -> Path:
     import numpy as np
     import torch
 
+    from maskcontrol.generation.pipeline import MaskControlPipeline
     from maskcontrol.models.config import preset
     from maskcontrol.models.control_branch import ControlBranch, ControlConfig
-    from maskcontrol.motion.features import Normalizer
-    from maskcontrol.generation.pipeline import MaskControlPipeline
     from maskcontrol.models.tokenizer import MotionTokenizer
     from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
+    from maskcontrol.motion.features import Normalizer
 
     torch.manual_seed(0)
     config = preset("tiny")

@@ -1,6 +1,6 @@
-"""Tests of maskcontrol.apps.web without a browser: the pure functions (canvas pixels <-> metres, points ->
-ControlSignal, limits) and the app's generate function on the tiny model (files written, gr.Error on bad
-input)."""
+"""Tests of the maskcontrol.apps.web package without a browser: the pure functions (canvas pixels <-> metres,
+points -> ControlSignal, limits) and the app's generate function on the tiny model (files written, gr.Error on
+bad input)."""
 
 from __future__ import annotations
 
@@ -11,13 +11,41 @@ import gradio as gr
 import numpy as np
 import pytest
 
-from maskcontrol.apps import web as A
-from maskcontrol.motion import skeleton as sk
-from maskcontrol.generation.control import ControlSignal
+from maskcontrol.apps.web import build_app, create_app
+from maskcontrol.apps.web.app import MaskControlApp
+from maskcontrol.apps.web.canvas import CanvasGeometry, click_to_point, draw_canvas
+from maskcontrol.apps.web.limits import (
+    DEFAULT_LENGTH,
+    DEFAULT_MAX_QUEUE,
+    MAX_POINTS,
+    MAX_TARGETS,
+    MAX_TEXT_CHARS,
+    MAX_UPLOAD_BYTES,
+    check_schedule,
+    check_seed,
+    check_target_count,
+    check_text,
+    parse_length,
+    safe_length,
+    upload_path,
+)
+from maskcontrol.apps.web.points import (
+    COLUMNS,
+    CanvasPoint,
+    assign_frames,
+    even_frames,
+    parse_points,
+    points_to_control,
+)
+from maskcontrol.apps.web.presets import HSI_LABELS, NO_PRESET, Preset, discover_presets
+from maskcontrol.apps.web.results import errors_table
+from maskcontrol.apps.web.scene import merge_controls
 from maskcontrol.errors import InputError
+from maskcontrol.generation.control import ControlSignal
+from maskcontrol.motion import skeleton as sk
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-GEOMETRY = A.CanvasGeometry()
+GEOMETRY = CanvasGeometry()
 
 
 # ---------------------------------------------------------------------------------- canvas mapping
@@ -40,16 +68,16 @@ def test_geometry_round_trip(x, z):
 
 def test_geometry_must_be_square():
     with pytest.raises(ValueError):
-        A.CanvasGeometry(x_range=(-5, 5), z_range=(0, 5))
+        CanvasGeometry(x_range=(-5, 5), z_range=(0, 5))
 
 
 def test_click_to_point_rounds_to_cm_and_checks_bounds():
-    assert A.click_to_point([250, 400], GEOMETRY) == (0.0, 0.0)
-    assert A.click_to_point([225, 300], GEOMETRY) == (0.5, 2.0)
-    assert A.click_to_point((251, 399), GEOMETRY) == (-0.02, 0.02)
+    assert click_to_point([250, 400], GEOMETRY) == (0.0, 0.0)
+    assert click_to_point([225, 300], GEOMETRY) == (0.5, 2.0)
+    assert click_to_point((251, 399), GEOMETRY) == (-0.02, 0.02)
     for bad in ([600, 10], [-1, 10], None, [1]):
         with pytest.raises(InputError):
-            A.click_to_point(bad, GEOMETRY)
+            click_to_point(bad, GEOMETRY)
 
 
 # ------------------------------------------------------------------------------------ points table
@@ -61,12 +89,12 @@ def test_parse_points_accepts_table_values():
         [None, None, None, None, None],
         ["right_wrist", 0, 0.3, 1.2, 10.0],
     ]
-    points = A.parse_points(rows)
-    assert points == [A.CanvasPoint(0, 0.5, 1.0, 0.9, None), A.CanvasPoint(sk.RIGHT_WRIST, 0.0, 0.3, 1.2, 10)]
-    assert A.parse_points({"headers": A.COLUMNS, "data": rows}) == points
-    assert A.parse_points(None) == [] and A.parse_points([]) == []
+    points = parse_points(rows)
+    assert points == [CanvasPoint(0, 0.5, 1.0, 0.9, None), CanvasPoint(sk.RIGHT_WRIST, 0.0, 0.3, 1.2, 10)]
+    assert parse_points({"headers": COLUMNS, "data": rows}) == points
+    assert parse_points(None) == [] and parse_points([]) == []
     pandas = pytest.importorskip("pandas")
-    assert A.parse_points(pandas.DataFrame(rows, columns=A.COLUMNS).dropna(how="all")) == points
+    assert parse_points(pandas.DataFrame(rows, columns=COLUMNS).dropna(how="all")) == points
 
 
 @pytest.mark.parametrize(
@@ -82,60 +110,60 @@ def test_parse_points_accepts_table_values():
 )
 def test_parse_points_errors(row, message):
     with pytest.raises(InputError, match=message):
-        A.parse_points([row])
+        parse_points([row])
 
 
 def test_parse_points_caps_the_number_of_points():
-    with pytest.raises(InputError, match=f"at most {A.MAX_POINTS}"):
-        A.parse_points([["pelvis", 0, i * 0.01, 0.9, ""] for i in range(A.MAX_POINTS + 1)])
+    with pytest.raises(InputError, match=f"at most {MAX_POINTS}"):
+        parse_points([["pelvis", 0, i * 0.01, 0.9, ""] for i in range(MAX_POINTS + 1)])
 
 
 def test_even_frames():
-    assert A.even_frames(0, 120) == []
-    assert A.even_frames(1, 120) == [119]  # one keyframe: get there by the end
-    assert A.even_frames(3, 120) == [0, 60, 119]
-    assert A.even_frames(5, 40) == [0, 10, 20, 29, 39]
+    assert even_frames(0, 120) == []
+    assert even_frames(1, 120) == [119]  # one keyframe: get there by the end
+    assert even_frames(3, 120) == [0, 60, 119]
+    assert even_frames(5, 40) == [0, 10, 20, 29, 39]
 
 
 def test_assign_frames_per_joint():
-    points = [A.CanvasPoint(0, 0, 0, 0.9), A.CanvasPoint(21, 0, 0, 1.2), A.CanvasPoint(0, 1, 1, 0.9)]
-    assert [p.frame for p in A.assign_frames(points, 100)] == [0, 99, 99]
+    points = [CanvasPoint(0, 0, 0, 0.9), CanvasPoint(21, 0, 0, 1.2), CanvasPoint(0, 1, 1, 0.9)]
+    assert [p.frame for p in assign_frames(points, 100)] == [0, 99, 99]
 
 
 # ------------------------------------------------------------------------------- points -> control
 
 
 def test_keyframes_spread_evenly():
-    points = A.parse_points(
+    points = parse_points(
         [["pelvis", 0.0, 1.0, 0.9, ""], ["pelvis", 0.5, 2.0, 0.95, ""], ["right_wrist", 0.2, 0.4, 1.3, ""]]
     )
-    signal = A.points_to_control(points, 60)
+    signal = points_to_control(points, 60)
     assert isinstance(signal, ControlSignal) and signal.length == 60 and signal.num_targets == 3
     np.testing.assert_allclose(signal.targets[0, sk.PELVIS], [0.0, 0.9, 1.0])  # [x, height, z]
     np.testing.assert_allclose(signal.targets[59, sk.PELVIS], [0.5, 0.95, 2.0])
     np.testing.assert_allclose(signal.targets[59, sk.RIGHT_WRIST], [0.2, 1.3, 0.4])
     assert signal.controlled_joints() == [sk.PELVIS, sk.RIGHT_WRIST]
-    assert A.points_to_control([], 60) is None
+    assert points_to_control([], 60) is None
 
 
 def test_keyframes_from_table():
-    points = A.parse_points([["head", 0, 1, 1.5, 10], ["head", 0, 2, 1.0, 30]])
-    signal = A.points_to_control(points, 60, frame_mode="from table")
+    points = parse_points([["head", 0, 1, 1.5, 10], ["head", 0, 2, 1.0, 30]])
+    signal = points_to_control(points, 60, frame_mode="from table")
     assert np.flatnonzero(signal.mask[:, sk.HEAD]).tolist() == [10, 30]
     with pytest.raises(InputError, match="has no frame"):
-        A.points_to_control(A.parse_points([["head", 0, 1, 1.5, ""]]), 60, frame_mode="from table")
+        points_to_control(parse_points([["head", 0, 1, 1.5, ""]]), 60, frame_mode="from table")
     with pytest.raises(InputError, match="outside the motion"):
-        A.points_to_control(A.parse_points([["head", 0, 1, 1.5, 60]]), 60, frame_mode="from table")
+        points_to_control(parse_points([["head", 0, 1, 1.5, 60]]), 60, frame_mode="from table")
     with pytest.raises(InputError, match="two points on frame 5"):
-        A.points_to_control(
-            A.parse_points([["head", 0, 1, 1.5, 5], ["head", 0, 2, 1.5, 5]]), 60, frame_mode="from table"
+        points_to_control(
+            parse_points([["head", 0, 1, 1.5, 5], ["head", 0, 2, 1.5, 5]]), 60, frame_mode="from table"
         )
 
 
 def test_path_spread_evenly_by_arc_length():
     # An L-shaped path: 1 m forward, then 1 m to the left (+x): 2 m in all over 41 frames, 5 cm per frame.
-    points = A.parse_points([["pelvis", 0, 0, 0.9, ""], ["pelvis", 0, 1, 0.9, ""], ["pelvis", 1, 1, 0.9, ""]])
-    signal = A.points_to_control(points, 41, mode="path")
+    points = parse_points([["pelvis", 0, 0, 0.9, ""], ["pelvis", 0, 1, 0.9, ""], ["pelvis", 1, 1, 0.9, ""]])
+    signal = points_to_control(points, 41, mode="path")
     assert signal.mask[:, sk.PELVIS].all() and signal.num_targets == 41
     path = signal.targets[:, sk.PELVIS]
     np.testing.assert_allclose(path[0], [0, 0.9, 0], atol=1e-6)
@@ -145,22 +173,22 @@ def test_path_spread_evenly_by_arc_length():
 
 
 def test_path_interpolates_heights_and_single_point_holds():
-    points = A.parse_points([["head", 0, 0, 1.6, ""], ["head", 0, 2, 1.0, ""]])
-    heights = A.points_to_control(points, 40, mode="path").targets[:, sk.HEAD, 1]
+    points = parse_points([["head", 0, 0, 1.6, ""], ["head", 0, 2, 1.0, ""]])
+    heights = points_to_control(points, 40, mode="path").targets[:, sk.HEAD, 1]
     np.testing.assert_allclose(heights[[0, -1]], [1.6, 1.0], atol=1e-6)
     assert np.all(np.diff(heights) < 0)
-    held = A.points_to_control(A.parse_points([["left_foot", 0.2, 0.5, 0.05, ""]]), 40, mode="path")
+    held = points_to_control(parse_points([["left_foot", 0.2, 0.5, 0.05, ""]]), 40, mode="path")
     np.testing.assert_allclose(held.targets[:, sk.LEFT_FOOT], np.tile([0.2, 0.05, 0.5], (40, 1)), atol=1e-6)
 
 
 def test_path_from_table_is_timed():
-    points = A.parse_points([["pelvis", 0, 0, 0.9, 10], ["pelvis", 0, 2, 0.9, 30]])
-    signal = A.points_to_control(points, 60, mode="path", frame_mode="from table")
+    points = parse_points([["pelvis", 0, 0, 0.9, 10], ["pelvis", 0, 2, 0.9, 30]])
+    signal = points_to_control(points, 60, mode="path", frame_mode="from table")
     assert np.flatnonzero(signal.mask[:, sk.PELVIS]).tolist() == list(range(10, 31))
     assert signal.targets[20, sk.PELVIS, 2] == pytest.approx(1.0)
     with pytest.raises(InputError, match="must increase"):
-        A.points_to_control(
-            A.parse_points([["pelvis", 0, 0, 0.9, 30], ["pelvis", 0, 2, 0.9, 10]]),
+        points_to_control(
+            parse_points([["pelvis", 0, 0, 0.9, 30], ["pelvis", 0, 2, 0.9, 10]]),
             60,
             mode="path",
             frame_mode="from table",
@@ -168,41 +196,41 @@ def test_path_from_table_is_timed():
 
 
 def test_points_to_control_checks_modes():
-    points = A.parse_points([["pelvis", 0, 0, 0.9, ""]])
+    points = parse_points([["pelvis", 0, 0, 0.9, ""]])
     with pytest.raises(InputError):
-        A.points_to_control(points, 60, mode="spline")
+        points_to_control(points, 60, mode="spline")
     with pytest.raises(InputError):
-        A.points_to_control(points, 60, frame_mode="random")
+        points_to_control(points, 60, frame_mode="random")
 
 
 def test_merge_controls_later_wins():
-    a = A.points_to_control(
-        A.parse_points([["pelvis", 0, 1, 0.9, 5], ["head", 0, 1, 1.5, 5]]), 40, frame_mode="from table"
+    a = points_to_control(
+        parse_points([["pelvis", 0, 1, 0.9, 5], ["head", 0, 1, 1.5, 5]]), 40, frame_mode="from table"
     )
-    b = A.points_to_control(A.parse_points([["pelvis", 1, 1, 0.9, 5]]), 40, frame_mode="from table")
-    merged = A.merge_controls(a, None, b)
+    b = points_to_control(parse_points([["pelvis", 1, 1, 0.9, 5]]), 40, frame_mode="from table")
+    merged = merge_controls(a, None, b)
     assert merged.num_targets == 2
     np.testing.assert_allclose(merged.targets[5, sk.PELVIS], [1, 0.9, 1])
-    assert A.merge_controls(None, None) is None
+    assert merge_controls(None, None) is None
     with pytest.raises(InputError):
-        A.merge_controls(a, ControlSignal.empty(60))
+        merge_controls(a, ControlSignal.empty(60))
 
 
 def test_target_count_cap():
     dense = np.zeros((196, 22, 3))
-    with pytest.raises(InputError, match=f"at most {A.MAX_TARGETS}"):
-        A.check_target_count(ControlSignal.from_dense(dense))
-    A.check_target_count(None)
+    with pytest.raises(InputError, match=f"at most {MAX_TARGETS}"):
+        check_target_count(ControlSignal.from_dense(dense))
+    check_target_count(None)
 
 
 # ------------------------------------------------------------------------------------ other limits
 
 
 def test_parse_length():
-    assert A.parse_length(120) == 120
-    assert A.parse_length("61") == 60  # rounded down to the tokenizer's multiple of 4
-    assert A.parse_length(3, "seconds") == 60
-    assert A.parse_length(9.8, "seconds") == 196
+    assert parse_length(120) == 120
+    assert parse_length("61") == 60  # rounded down to the tokenizer's multiple of 4
+    assert parse_length(3, "seconds") == 60
+    assert parse_length(9.8, "seconds") == 196
     for value, unit in (
         (39, "frames"),
         (197, "frames"),
@@ -215,40 +243,40 @@ def test_parse_length():
         (float("nan"), "frames"),
     ):
         with pytest.raises(InputError):
-            A.parse_length(value, unit)
-    assert A.safe_length("oops") == A.DEFAULT_LENGTH
+            parse_length(value, unit)
+    assert safe_length("oops") == DEFAULT_LENGTH
 
 
 def test_check_text_seed_schedule():
-    assert A.check_text("  a person   walks ") == "a person walks"
-    for bad in ("", "   ", None, "x" * (A.MAX_TEXT_CHARS + 1)):
+    assert check_text("  a person   walks ") == "a person walks"
+    for bad in ("", "   ", None, "x" * (MAX_TEXT_CHARS + 1)):
         with pytest.raises(InputError):
-            A.check_text(bad)
-    assert A.check_seed(None) == 0 and A.check_seed(7.0) == 7
+            check_text(bad)
+    assert check_seed(None) == 0 and check_seed(7.0) == 7
     for bad in (-1, 1.5, 2**40, "x"):
         with pytest.raises(InputError):
-            A.check_seed(bad)
-    assert A.check_schedule("fast") == "fast" and A.check_schedule("none") == "none"
+            check_seed(bad)
+    assert check_schedule("fast") == "fast" and check_schedule("none") == "none"
     with pytest.raises(InputError, match="fast, none"):
-        A.check_schedule("paper")
-    assert A.check_schedule("paper", allow_paper=True) == "paper"
+        check_schedule("paper")
+    assert check_schedule("paper", allow_paper=True) == "paper"
 
 
 def test_upload_path(tmp_path):
     good = tmp_path / "c.json"
     good.write_text("{}")
-    assert A.upload_path(str(good), (".json",), "control") == good
-    assert A.upload_path([str(good)], (".json",), "control") == good
-    assert A.upload_path(None, (".json",), "control") is None
+    assert upload_path(str(good), (".json",), "control") == good
+    assert upload_path([str(good)], (".json",), "control") == good
+    assert upload_path(None, (".json",), "control") is None
     with pytest.raises(InputError, match="must be .npy, got c.json"):
-        A.upload_path(str(good), (".npy",), "control")
+        upload_path(str(good), (".npy",), "control")
     with pytest.raises(InputError, match="missing"):
-        A.upload_path(str(tmp_path / "gone.json"), (".json",), "control")
+        upload_path(str(tmp_path / "gone.json"), (".json",), "control")
     big = tmp_path / "big.json"
     with open(big, "wb") as f:
-        f.truncate(A.MAX_UPLOAD_BYTES + 1)
+        f.truncate(MAX_UPLOAD_BYTES + 1)
     with pytest.raises(InputError, match="at most"):
-        A.upload_path(str(big), (".json",), "control")
+        upload_path(str(big), (".json",), "control")
 
 
 def test_errors_table():
@@ -262,10 +290,10 @@ def test_errors_table():
             "head": {"targets": 1, "mean_cm": 4.0, "max_cm": 5.0, "over_50cm": 0.0, "over_20cm": 0.0},
         },
     }
-    rows = A.errors_table(report)
+    rows = errors_table(report)
     assert [r[0] for r in rows] == ["pelvis", "head", "all"]
     assert rows[-1] == ["all", 3, 2.0, 5.0, pytest.approx(1 / 3, abs=1e-4), 0.0]
-    assert A.errors_table({}) == []
+    assert errors_table({}) == []
 
 
 def test_discover_presets_refuses_python_objectives(tmp_path):
@@ -286,9 +314,9 @@ def test_discover_presets_refuses_python_objectives(tmp_path):
     (tmp_path / "objectives" / "low.json").write_text(
         json.dumps({"objectives": [{"type": "height_limit", "joints": "head", "max_height": 1.0}]})
     )
-    presets = A.discover_presets(tmp_path)
-    assert set(A.HSI_LABELS.values()) <= set(presets)
-    assert presets["example control: ok"] == A.Preset(
+    presets = discover_presets(tmp_path)
+    assert set(HSI_LABELS.values()) <= set(presets)
+    assert presets["example control: ok"] == Preset(
         "example control: ok", "control", str(tmp_path / "ok.json"), "reach", 80
     )
     assert "example objective: low" in presets
@@ -296,14 +324,14 @@ def test_discover_presets_refuses_python_objectives(tmp_path):
 
 
 def test_bundled_examples_are_presets():
-    presets = A.discover_presets(EXAMPLES)
+    presets = discover_presets(EXAMPLES)
     assert "example control: zigzag_wave" in presets
     assert "example objective: obstacle_course" in presets
 
 
 def test_draw_canvas_marks_points():
-    points = [A.CanvasPoint(0, 1.0, 2.0, 0.9, 0), A.CanvasPoint(0, -1.0, 4.0, 0.9, 10)]
-    image = A.draw_canvas(
+    points = [CanvasPoint(0, 1.0, 2.0, 0.9, 0), CanvasPoint(0, -1.0, 4.0, 0.9, 10)]
+    image = draw_canvas(
         points,
         mode="path",
         obstacles=[{"type": "sphere", "center": [2, 1, 5], "radius": 0.5}],
@@ -325,7 +353,7 @@ def tiny_app(tiny_model_dir, tmp_path_factory):
     from maskcontrol.generation.pipeline import MaskControlPipeline
 
     pipe = MaskControlPipeline.from_pretrained(tiny_model_dir)
-    return A.MaskControlApp(
+    return MaskControlApp(
         pipe,
         model_label="tiny",
         examples_dir=EXAMPLES,
@@ -342,7 +370,7 @@ def test_add_point_and_heights(tiny_app):
     assert tiny_app.refresh_frames(rows, 3, "seconds", "from table") == rows
     with pytest.raises(InputError):
         tiny_app.add_point(rows, "nose", None, 60, "frames", "spread evenly", [1, 1])
-    image = tiny_app.canvas_image(rows, "path", A.NO_PRESET, None, None, 60, "frames")
+    image = tiny_app.canvas_image(rows, "path", NO_PRESET, None, None, 60, "frames")
     assert image.shape == (500, 500, 3)
     assert tiny_app.canvas_image([["junk"]], "path", "example objective: obstacle_course").shape == (
         500,
@@ -352,7 +380,7 @@ def test_add_point_and_heights(tiny_app):
 
 
 def test_generate_from_canvas_writes_files(tiny_app, tiny_model_dir):
-    app = A.MaskControlApp(
+    app = MaskControlApp(
         tiny_app.pipe, model_label="tiny", examples_dir=None, video=True, work_dir=tiny_app.work_dir
     )
     rows = [
@@ -360,7 +388,7 @@ def test_generate_from_canvas_writes_files(tiny_app, tiny_model_dir):
         ["pelvis", 0.3, 1.0, 0.92, ""],
         ["right_wrist", 0.2, 0.5, 1.2, ""],
     ]
-    result = app.generate("a person walks forward", 48, "frames", 3, "fast", A.NO_PRESET, points=rows)
+    result = app.generate("a person walks forward", 48, "frames", 3, "fast", NO_PRESET, points=rows)
     folder = result.folder
     for name in (
         "joints.npy",
@@ -387,7 +415,7 @@ def test_generate_from_canvas_writes_files(tiny_app, tiny_model_dir):
 
 
 def test_generate_with_presets_and_uploads(tiny_app, tmp_path):
-    hsi = tiny_app.generate("a person walks", 3, "seconds", 0, "none", A.HSI_LABELS["barrier"])
+    hsi = tiny_app.generate("a person walks", 3, "seconds", 0, "none", HSI_LABELS["barrier"])
     report = json.loads((hsi.folder / "report.json").read_text())
     assert report["length"] == 60 and "objective_loss" in report and "hsi_constraint_error" in report
     assert hsi.errors == [] and "HSI constraint error" in hsi.status
@@ -408,7 +436,7 @@ def test_generate_with_presets_and_uploads(tiny_app, tmp_path):
         "frames",
         0,
         "none",
-        A.NO_PRESET,
+        NO_PRESET,
         control_file=str(tmp_path / "head.npy"),
         objective_file=str(objective),
         points=[["pelvis", 0, 1, 0.9, ""]],
@@ -419,8 +447,6 @@ def test_generate_with_presets_and_uploads(tiny_app, tmp_path):
 
 
 def test_generate_timeline_preset(tiny_app):
-    if tiny_app._timeline is None:
-        pytest.skip("maskcontrol.generation.timeline is not available")
     result = tiny_app.generate("", 60, "frames", 0, "none", "example timeline: timeline_walk_wave")
     assert [Path(f).name for f in result.files][-1] == "timeline.json"
     assert json.loads((result.folder / "report.json").read_text())["kind"] == "timeline"
@@ -473,7 +499,7 @@ def test_internal_error_is_one_line_and_the_next_request_works(tiny_app):
         def __call__(self, *args, **kwargs):
             raise RuntimeError("boom\nwith a second line")
 
-    broken = A.MaskControlApp(Broken(), examples_dir=None, video=False, work_dir=tiny_app.work_dir)
+    broken = MaskControlApp(Broken(), examples_dir=None, video=False, work_dir=tiny_app.work_dir)
     with pytest.raises(gr.Error) as info:
         broken.generate("a person walks", 60, schedule="none")
     assert info.value.message == "generation failed (RuntimeError); the server log has the details"
@@ -484,8 +510,8 @@ def test_internal_error_is_one_line_and_the_next_request_works(tiny_app):
 
 
 def test_build_blocks_with_a_queue(tiny_app):
-    demo = tiny_app.build()
-    assert demo._queue.max_size == A.DEFAULT_MAX_QUEUE
+    demo = build_app(tiny_app)
+    assert demo._queue.max_size == DEFAULT_MAX_QUEUE
     assert demo._queue.default_concurrency_limit == 1
     names = [getattr(fn, "api_name", None) for fn in demo.fns.values()]
     assert "generate" in names
@@ -499,4 +525,4 @@ def test_cli_has_the_app_command():
         args.handler is cmd_app and args.host == "127.0.0.1" and args.max_queue == 4 and not args.allow_paper
     )
     with pytest.raises(InputError, match="max-queue"):
-        A.create_app("unused", max_queue=0)
+        create_app("unused", max_queue=0)
