@@ -76,7 +76,7 @@ def mutate_model(mutation: str, folder: Path) -> Path:
     """Damage a copy of the tiny model in `folder` as `mutation` says; returns the model folder to pass."""
     import safetensors.torch
 
-    from maskcontrol.training.stages import NORMALIZER_FILE, PIPELINE_FILE
+    from maskcontrol.models.checkpoint import NORMALIZER_FILE, PIPELINE_FILE
 
     tok, tr = folder / "tokenizer", folder / "transformer"
     weights = tok / "model.safetensors"

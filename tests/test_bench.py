@@ -8,17 +8,21 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol.eval import bench
-from maskcontrol.generation import guidance
-from maskcontrol.generation import generate as sampling
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.apps.cli import main
+from maskcontrol.eval import bench
+from maskcontrol.generation import generate as generation
+from maskcontrol.generation import schedule as schedules
+from maskcontrol.generation.generate import decode_latent
+from maskcontrol.generation.logits_optimization import optimize_latent
+from maskcontrol.generation.schedule import LatentOptimization, LogitsOptimization, OptimizationSchedule
+from maskcontrol.generation.targets import ControlTensors, joint_target_loss, max_target_error
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import features_to_joints
-from maskcontrol.generation.guidance import OptimizationSchedule, optimize_latent
-from maskcontrol.generation.generate import ControlTensors, decode_latent, joint_target_loss, max_target_error
 
 # A paper-like schedule small enough for a unit test (the real one runs ~1600 decoder passes per motion).
-SMALL_PAPER = OptimizationSchedule(step_iterations=(0, 0, 2), final_iterations=6)
+SMALL_PAPER = OptimizationSchedule(LogitsOptimization((0, 0, 2)), LatentOptimization(6))
+ADAM = LatentOptimization(40)
+LBFGS = LatentOptimization(40, "lbfgs")
 
 
 @pytest.fixture
@@ -42,7 +46,7 @@ def _finite_positive(value) -> bool:
 
 
 def test_bench_cli_writes_json_and_markdown(tmp_path, tiny_model_dir, tiny_data, monkeypatch, capsys):
-    monkeypatch.setitem(guidance.SCHEDULES, "paper", SMALL_PAPER)
+    monkeypatch.setitem(schedules.SCHEDULES, "paper", SMALL_PAPER)
     out, md = tmp_path / "bench.json", tmp_path / "bench.md"
     code = main(["bench", "--model", str(tiny_model_dir), "--data", str(tiny_data), "--samples", "2",
                  "--length", "64", "--cases", "sparse_pelvis", "--schedules", "paper,fast",
@@ -51,7 +55,7 @@ def test_bench_cli_writes_json_and_markdown(tmp_path, tiny_model_dir, tiny_data,
     assert code == 0
     result = json.loads(out.read_text())
     assert {"format", "machine", "model", "data", "settings", "schedules", "cases", "uncontrolled", "results",
-            "vs_paper", "goals", "notes"} <= set(result)
+            "vs_paper", "summary", "notes"} <= set(result)
     assert result["data"]["samples"] == 2 and result["data"]["lengths"] == [64]
     assert result["cases"]["sparse_pelvis"]["joints"] == ["pelvis"]
     assert 1 <= result["cases"]["sparse_pelvis"]["targets_per_sample"] <= 5
@@ -81,7 +85,7 @@ def test_bench_cli_writes_json_and_markdown(tmp_path, tiny_model_dir, tiny_data,
     assert "extrapolated" in runs["paper"]["batch_2"] and "errors" not in runs["paper"]["batch_2"]
     assert "errors" in runs["fast"]["batch_2"]
     assert _finite_positive(result["vs_paper"]["sparse_pelvis"]["fast"]["speedup_batch_1"])
-    assert "min_speedup_batch_1" in result["goals"]
+    assert "min_speedup_batch_1" in result["summary"]
     table = md.read_text()
     assert "| sparse_pelvis | fast |" in table and "| uncontrolled |" in table
     assert "| sparse_pelvis | fast |" in capsys.readouterr().out
@@ -122,7 +126,7 @@ def test_bad_bench_arguments_are_input_errors(tiny_model_dir, capsys):
 
 def test_instrumentation_times_components_and_restores_them(tiny_pipeline):
     models = tiny_pipeline.models
-    original = sampling.features_to_joints
+    original = generation.features_to_joints
     lengths = torch.tensor([48])
     latent = torch.randn(1, 12, models.tokenizer.config.code_dim, requires_grad=True)
     with bench.instrument(models, torch.device("cpu")) as clock:
@@ -130,7 +134,7 @@ def test_instrumentation_times_components_and_restores_them(tiny_pipeline):
         joints.sum().backward()
     assert clock.calls["decoder_forward"] == 1 and clock.calls["decoder_backward"] == 1
     assert clock.calls["kinematics_forward"] == 1 and clock.calls["kinematics_backward"] == 1
-    assert sampling.features_to_joints is original and "forward" not in vars(models.tokenizer.decoder)
+    assert generation.features_to_joints is original and "forward" not in vars(models.tokenizer.decoder)
     # The instrumented decode computes exactly what the plain one does.
     assert torch.equal(joints.detach(), decode_latent(models, latent, lengths)[1].detach())
     assert latent.grad is not None and latent.grad.abs().sum() > 0
@@ -168,10 +172,8 @@ def _latent_problem(tiny_pipeline, real_features, batch: int = 1, density: float
 
 def test_lbfgs_beats_adam_at_equal_cost(tiny_pipeline, real_features):
     decode, loss, error, latent = _latent_problem(tiny_pipeline, real_features)
-    adam = OptimizationSchedule(gumbel=False)
-    lbfgs = OptimizationSchedule(gumbel=False, final_optimizer="lbfgs")
-    after_adam = loss(decode(optimize_latent(latent, decode, loss, 40, adam)))
-    after_lbfgs = loss(decode(optimize_latent(latent, decode, loss, 40, lbfgs)))
+    after_adam = loss(decode(optimize_latent(latent, decode, loss, ADAM)))
+    after_lbfgs = loss(decode(optimize_latent(latent, decode, loss, LBFGS)))
     assert after_lbfgs < 0.5 * after_adam
     assert after_lbfgs < 0.01 * loss(decode(latent))
 
@@ -184,12 +186,11 @@ def test_lbfgs_counts_evaluations_and_stops_within_tolerance(tiny_pipeline, real
         calls.append(1)
         return decode(z)
 
-    schedule = OptimizationSchedule(final_optimizer="lbfgs", tolerance=0.3)
-    result = optimize_latent(latent, counted, loss, 200, schedule, error_fn=error)
+    result = optimize_latent(latent, counted, loss, LatentOptimization(200, "lbfgs"), tolerance=0.3, error_fn=error)
     assert float(error(decode(result))) <= 0.3
     assert len(calls) < 200  # stopped early
     calls.clear()
-    optimize_latent(latent, counted, loss, 7, OptimizationSchedule(final_optimizer="lbfgs"))
+    optimize_latent(latent, counted, loss, LatentOptimization(7, "lbfgs"))
     assert len(calls) <= 7
 
 
@@ -207,45 +208,26 @@ def test_lbfgs_leaves_a_finished_sample_unchanged(tiny_pipeline, real_features):
     def error2(joints):
         return max_target_error(joints, control)
 
-    schedule = OptimizationSchedule(final_optimizer="lbfgs", tolerance=0.01)
-    result = optimize_latent(latent, decode, loss2, 20, schedule, error_fn=error2)
+    result = optimize_latent(latent, decode, loss2, LatentOptimization(20, "lbfgs"), tolerance=0.01, error_fn=error2)
     assert torch.equal(result[0], latent[0])
     assert loss2(decode(result))[1] < 0.5 * loss2(start)[1]
 
 
-def test_lbfgs_samples_are_independent(tiny_pipeline, real_features):
+@pytest.mark.parametrize("optimizer", ["lbfgs", "adam"])
+def test_samples_are_independent(tiny_pipeline, real_features, optimizer):
     """Each sample has its own history and step: a batch gives (nearly) what each sample gives alone."""
+    stage = LatentOptimization(15, optimizer)
     decode2, loss2, error2, latent2 = _latent_problem(tiny_pipeline, real_features, batch=2)
-    schedule = OptimizationSchedule(final_optimizer="lbfgs")
-    batched = loss2(decode2(optimize_latent(latent2, decode2, loss2, 15, schedule)))
+    batched = loss2(decode2(optimize_latent(latent2, decode2, loss2, stage)))
     decode1, loss1, _, latent1 = _latent_problem(tiny_pipeline, real_features, batch=1)
-    alone = loss1(decode1(optimize_latent(latent1, decode1, loss1, 15, schedule)))
+    alone = loss1(decode1(optimize_latent(latent1, decode1, loss1, stage)))
     assert torch.allclose(batched[0], alone[0], rtol=0.05, atol=1e-6)
 
 
-@pytest.mark.parametrize("optimizer", ["lbfgs", "adam"])
-def test_per_sample_budgets_stop_each_sample_at_its_own_count(tiny_pipeline, real_features, optimizer):
-    """With budgets (4, 15), sample 0 ends where 4 steps alone take it; sample 1 goes on to 15."""
-    decode2, loss2, _, latent2 = _latent_problem(tiny_pipeline, real_features, batch=2)
-    schedule = OptimizationSchedule(final_optimizer=optimizer, gumbel=False)
-    budgeted = optimize_latent(latent2, decode2, loss2, 15, schedule, budgets=torch.tensor([4, 15]))
-    short = optimize_latent(latent2, decode2, loss2, 4, schedule)
-    full = optimize_latent(latent2, decode2, loss2, 15, schedule)
-    assert torch.allclose(budgeted[0], short[0], atol=1e-5) and not torch.allclose(budgeted[0], full[0], atol=1e-5)
-    assert torch.allclose(budgeted[1], full[1], atol=1e-5)
-
-
-def test_budget_grows_with_the_controlled_joints():
-    schedule = OptimizationSchedule(final_iterations=50, iterations_per_extra_joint=10)
-    budgets = schedule.final_budgets(torch.tensor([0, 1, 2, 6]))
-    assert budgets.tolist() == [50, 50, 60, 100]
-    assert guidance.SCHEDULES["fast"].final_budgets(torch.tensor([1, 6])).tolist() == [40, 40]
-    assert guidance.SCHEDULES["paper"].final_budgets(torch.tensor([1, 6])).tolist() == [600, 600]
-    with pytest.raises(ValueError):
-        OptimizationSchedule(iterations_per_extra_joint=-1)
-
-
-def test_schedule_rejects_unknown_optimizer():
-    with pytest.raises(ValueError, match="final_optimizer"):
-        OptimizationSchedule(final_optimizer="sgd")
-    assert OptimizationSchedule.from_dict(guidance.SCHEDULES["fast"].to_dict()) == guidance.SCHEDULES["fast"]
+def test_schedule_rejects_unknown_optimizer_and_round_trips():
+    with pytest.raises(ValueError, match="latent optimizer"):
+        LatentOptimization(10, "sgd")
+    with pytest.raises(ValueError, match="non-negative"):
+        LogitsOptimization((10, -1))
+    for schedule in schedules.SCHEDULES.values():
+        assert OptimizationSchedule.from_dict(schedule.to_dict()) == schedule

@@ -12,7 +12,8 @@ from maskcontrol.models.checkpoint import load_component, load_training_state, s
 from maskcontrol.models.config import ModelConfig, preset
 from maskcontrol.errors import InputError
 from maskcontrol.models.tokenizer import MotionTokenizer
-from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer, generate_base, generate_residual
+from maskcontrol.generation.unmasking import SamplingConfig, predict_residual_layers, unmask_base_layer
+from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
 
 CFG = preset("tiny")
 
@@ -84,8 +85,8 @@ def test_transformers_save_load_identical_generation(tmp_path):
     runs = []
     for b, r in ((base, res), (base2, res2)):
         g = torch.Generator().manual_seed(3)
-        ids = generate_base(b, cond, lengths, steps=3, generator=g)
-        runs.append(generate_residual(r, ids, cond, lengths, generator=g))
+        ids = unmask_base_layer(b, cond, lengths, SamplingConfig(steps=3), generator=g)
+        runs.append(predict_residual_layers(r, ids, cond, lengths, generator=g))
     assert torch.equal(runs[0], runs[1])
 
 

@@ -8,8 +8,10 @@ from maskcontrol.motion import skeleton as sk
 from maskcontrol.generation.control import ControlSignal
 from maskcontrol.motion.features import features_to_joints
 from maskcontrol.models.control_branch import ControlBranch, ControlConfig, control_input
-from maskcontrol.generation.guidance import OptimizationSchedule, des_embedding, optimize_latent, optimize_logits
-from maskcontrol.generation.generate import ControlTensors, decode_latent, joint_target_loss
+from maskcontrol.generation.generate import decode_latent
+from maskcontrol.generation.logits_optimization import des_embedding, optimize_latent, optimize_logits
+from maskcontrol.generation.schedule import LatentOptimization
+from maskcontrol.generation.targets import ControlTensors, joint_target_loss
 
 
 def random_control(batch: int, frames: int, seed: int = 0):
@@ -73,7 +75,6 @@ def test_optimisation_lowers_the_control_error(tiny_pipeline, real_features):
     targets = features_to_joints(torch.as_tensor(real_features[60:108], dtype=torch.float32))[None]
     mask = random_control(1, 48, seed=3)[1]
     control = ControlTensors(targets, mask, torch.ones(1, 48, 22))
-    schedule = OptimizationSchedule(gumbel=False)
 
     def decode(latent):
         return decode_latent(models, latent, lengths)[1]
@@ -84,10 +85,10 @@ def test_optimisation_lowers_the_control_error(tiny_pipeline, real_features):
     logits = torch.zeros(1, 12, models.tokenizer.num_codes)
     codebook = models.tokenizer.codebook(0)
     before = loss(decode(des_embedding(logits, codebook)))
-    after_logits = loss(decode(des_embedding(optimize_logits(logits, codebook, decode, loss, 60, schedule), codebook)))
+    after_logits = loss(decode(des_embedding(optimize_logits(logits, codebook, decode, loss, 100), codebook)))
     assert after_logits < 0.5 * before
     latent = torch.zeros(1, 12, models.tokenizer.config.code_dim)
-    after_latent = loss(decode(optimize_latent(latent, decode, loss, 150, schedule)))
+    after_latent = loss(decode(optimize_latent(latent, decode, loss, LatentOptimization(150))))
     assert after_latent < 0.1 * loss(decode(latent))
 
 
@@ -97,7 +98,7 @@ def test_generation_respects_lengths_and_seed(tiny_pipeline):
     assert out.joints.shape == (2, 80, 22, 3) and out.lengths == [80, 44]
     assert np.array_equal(out.joints, again.joints)
     assert (out.joints[1, 44:] == 0).all() and np.abs(out.joints[1, :44]).sum() > 0
-    assert (out.codes[1, 11:] == -1).all() and (out.codes[1, :11] >= 0).all()
+    assert (out.sampled_codes[1, 11:] == -1).all() and (out.sampled_codes[1, :11] >= 0).all()
 
 
 @pytest.mark.parametrize("use_branch", [True, False])

@@ -5,19 +5,21 @@ import pytest
 import torch
 
 from maskcontrol.models.config import preset
-from maskcontrol.models.transformer import (
-    MaskedTransformer,
-    ResidualTransformer,
-    base_training_loss,
+from maskcontrol.generation.unmasking import (
+    SamplingConfig,
+    predict_residual_layers,
+    top_k_filter,
+    unmask_base_layer,
+)
+from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
+from maskcontrol.training.losses import (
     bert_corrupt,
-    generate_base,
-    generate_residual,
     masked_lm_loss,
+    masked_transformer_loss,
     prepare_masked_inputs,
     q_schedule,
     random_mask,
-    residual_training_loss,
-    top_k_filter,
+    residual_transformer_loss,
 )
 
 K = preset("tiny").transformer.num_codes
@@ -80,7 +82,7 @@ def test_masking_really_changes_the_model_input():
     ids = codes[..., 0]
     seen = []
     model.register_forward_pre_hook(lambda m, args: seen.append(args[0].clone()))
-    base_training_loss(model, ids, cond, lengths, generator=torch.Generator().manual_seed(1))
+    masked_transformer_loss(model, ids, cond, lengths, generator=torch.Generator().manual_seed(1))
     expected = prepare_masked_inputs(model, ids, lengths, generator=torch.Generator().manual_seed(1))
     fed = seen[0]
     assert torch.equal(fed, expected.input_ids)
@@ -120,11 +122,11 @@ def test_shapes_and_batch_first_logits():
     codes, cond, lengths = batch()
     assert model(codes[..., 0], cond, lengths).shape == (3, 12, K)
     res = residual_model()
-    assert res(codes, torch.tensor([1, 2, 1]), cond, lengths).shape == (3, 12, K)
+    assert res(codes, cond, lengths, q=torch.tensor([1, 2, 1])).shape == (3, 12, K)
     with pytest.raises(ValueError, match="cond"):
         model(codes[..., 0], cond[:, :5], lengths)
     with pytest.raises(ValueError, match="q must be"):
-        res(codes, torch.tensor([0, 1, 1]), cond, lengths)
+        res(codes, cond, lengths, q=torch.tensor([0, 1, 1]))
 
 
 def test_padding_is_ignored():
@@ -140,7 +142,7 @@ def test_padding_is_ignored():
         b = model(other[..., 0], cond, lengths)
         torch.testing.assert_close(a[real], b[real], rtol=0, atol=1e-6)
         q = torch.tensor([2, 1, 2])
-        torch.testing.assert_close(res(codes, q, cond, lengths)[real], res(other, q, cond, lengths)[real],
+        torch.testing.assert_close(res(codes, cond, lengths, q=q)[real], res(other, cond, lengths, q=q)[real],
                                    rtol=0, atol=1e-6)
         # Without lengths, padding comes from the ids: -1 (or PAD) at pads gives the same logits.
         ids = codes[..., 0].masked_fill(pads, -1)
@@ -154,9 +156,9 @@ def test_residual_reads_only_layers_below_q():
     changed = codes.clone()
     changed[..., 1:] = (changed[..., 1:] + 3) % K
     with torch.no_grad():
-        same = res(codes, q, cond, lengths), res(changed, q, cond, lengths)
+        same = res(codes, cond, lengths, q=q), res(changed, cond, lengths, q=q)
         torch.testing.assert_close(*same, rtol=0, atol=0)
-        assert not torch.allclose(res(codes, q + 1, cond, lengths), res(changed, q + 1, cond, lengths))
+        assert not torch.allclose(res(codes, cond, lengths, q=q + 1), res(changed, cond, lengths, q=q + 1))
 
 
 def test_residual_weight_sharing():
@@ -167,7 +169,7 @@ def test_residual_weight_sharing():
     unshared = residual_model(share_weight=False)
     assert not torch.equal(unshared.output_weights()[: q - 2], unshared.input_embeddings()[1:])
     codes, cond, lengths = batch()
-    assert unshared(codes, torch.tensor([1, 2, 2]), cond, lengths).shape == (3, 12, K)
+    assert unshared(codes, cond, lengths, q=torch.tensor([1, 2, 2])).shape == (3, 12, K)
 
 
 def test_cond_drop_and_force_uncond():
@@ -197,12 +199,7 @@ def test_offsets_hook_into_every_layer():
     zeros = [torch.zeros(3, 13, d) for _ in model.layers]
     with torch.no_grad():
         plain = model(ids, cond, lengths)
-        torch.testing.assert_close(
-            model(ids, cond, lengths, input_offset=torch.zeros(3, 12, d), layer_offsets=zeros),
-            plain,
-            rtol=0,
-            atol=0,
-        )
+        torch.testing.assert_close(model(ids, cond, lengths, layer_offsets=zeros), plain, rtol=0, atol=0)
         # The split API composes to forward.
         x = model.embed(ids, cond)
         torch.testing.assert_close(model.head(model.run_layers(x, model.padding_mask(ids, lengths))), plain)
@@ -212,9 +209,7 @@ def test_offsets_hook_into_every_layer():
             manual = layer(manual, src_key_padding_mask=model.padding_mask(ids, lengths))
         manual = manual + offsets[-1]
         torch.testing.assert_close(model(ids, cond, lengths, layer_offsets=offsets), model.head(manual))
-        assert not torch.allclose(model(ids, cond, lengths, input_offset=torch.randn(3, 12, d)), plain)
-        soft = model.soft_token_embedding(torch.nn.functional.one_hot(ids, K).float())
-        torch.testing.assert_close(model(ids, cond, lengths, token_embeddings=soft), plain, rtol=0, atol=1e-6)
+        assert not torch.allclose(model(ids, cond, lengths, layer_offsets=offsets), plain)
 
 
 def test_masked_transformer_overfits_one_batch():
@@ -226,7 +221,7 @@ def test_masked_transformer_overfits_one_batch():
     g = torch.Generator().manual_seed(0)
     losses = []
     for _ in range(150):
-        out = base_training_loss(model, ids, cond, lengths, loss_on="all", generator=g)
+        out = masked_transformer_loss(model, ids, cond, lengths, loss_on="all", generator=g)
         opt.zero_grad()
         out.loss.backward()
         opt.step()
@@ -242,7 +237,7 @@ def test_residual_transformer_learns():
     g = torch.Generator().manual_seed(0)
     losses = []
     for _ in range(100):
-        out = residual_training_loss(res, codes, cond, lengths, generator=g)
+        out = residual_transformer_loss(res, codes, cond, lengths, generator=g)
         opt.zero_grad()
         out.loss.backward()
         opt.step()
@@ -268,48 +263,55 @@ def test_generate_base_ids_lengths_and_reproducibility():
     model = base_model()
     _, cond, _ = batch()
     lengths = torch.tensor([10, 4, 7])
-    ids = generate_base(model, cond, lengths, steps=5, generator=torch.Generator().manual_seed(0))
+    five = SamplingConfig(steps=5)
+    ids = unmask_base_layer(model, cond, lengths, five, generator=torch.Generator().manual_seed(0))
     assert ids.shape == (3, 10) and ids.dtype == torch.long
     valid = torch.arange(10)[None] < lengths[:, None]
     assert (ids[valid] >= 0).all() and (ids[valid] < K).all()
     assert (ids[~valid] == -1).all()
-    again = generate_base(model, cond, lengths, steps=5, generator=torch.Generator().manual_seed(0))
+    again = unmask_base_layer(model, cond, lengths, five, generator=torch.Generator().manual_seed(0))
     assert torch.equal(ids, again)
-    other = generate_base(model, cond, lengths, steps=5, generator=torch.Generator().manual_seed(1))
+    other = unmask_base_layer(model, cond, lengths, five, generator=torch.Generator().manual_seed(1))
     assert not torch.equal(ids, other)
-    gumbel = generate_base(model, cond, [10, 4, 7], steps=1, gumbel=True, cond_scale=1.0,
-                           generator=torch.Generator().manual_seed(0))
-    assert (gumbel[valid] >= 0).all() and (gumbel[~valid] == -1).all()
+    one_step = unmask_base_layer(model, cond, [10, 4, 7], SamplingConfig(steps=1, cond_scale=1.0),
+                                 generator=torch.Generator().manual_seed(0))
+    assert (one_step[valid] >= 0).all() and (one_step[~valid] == -1).all()
     assert model.training  # the sampler restores the mode it found
     with pytest.raises(ValueError, match="lengths_tokens"):
-        generate_base(model, cond, [10, 0, 7])
+        unmask_base_layer(model, cond, [10, 0, 7])
 
 
 def test_generate_base_unmasking_schedule_and_hook():
-    model = base_model()
+    from maskcontrol.models.control_branch import ControlBranch, ControlConfig, ControlledTransformer
+
+    base = base_model()
+    # A zero-initialised branch leaves the logits as they are, whatever control encoding it is given.
+    model = ControlledTransformer(base, ControlBranch(ControlConfig(transformer=base.config), base=base))
     _, cond, _ = batch()
     lengths = torch.tensor([12, 6, 9])
     steps = 6
     record = []
 
-    def hook(step, logits, ids, is_masked):
-        record.append((step, ids.clone(), is_masked.clone()))
+    def hook(step, logits, is_masked, control):
+        record.append((step, is_masked.clone(), float(control[0, 0, 0])))
         forced = torch.full_like(logits, -10.0)
         forced[..., 5] = 10.0
-        return forced
+        return forced, torch.full_like(control, step + 1.0)
 
-    ids = generate_base(model, cond, lengths, steps=steps, logits_hook=hook)
+    first = torch.zeros(3, 12, base.config.latent_dim)
+    ids = unmask_base_layer(model, cond, lengths, SamplingConfig(steps=steps), control=first, step_hook=hook)
     assert [r[0] for r in record] == list(range(steps))
+    # The hook's second return value is what the next step sees: state is passed on, not hidden in a model.
+    assert [r[2] for r in record] == [float(k) for k in range(steps)]
     valid = torch.arange(12)[None] < lengths[:, None]
     assert (ids[valid] == 5).all()  # the hook's logits are the ones sampled from
-    for k, (_, step_ids, is_masked) in enumerate(record):
+    for k, (_, is_masked, _) in enumerate(record):
         t = torch.tensor(k / (steps - 1))
         expected = (torch.cos(t * math.pi / 2) * lengths).round().clamp(min=1)
         assert torch.equal(is_masked.sum(1).float(), expected)
         assert not (is_masked & ~valid).any()
-        assert (step_ids[is_masked] == model.mask_id).all()
         if k > 0:  # only tokens masked at the previous step can be masked again
-            assert not (is_masked & ~record[k - 1][2]).any()
+            assert not (is_masked & ~record[k - 1][1]).any()
 
 
 def test_generate_residual():
@@ -317,14 +319,14 @@ def test_generate_residual():
     _, cond, _ = batch()
     lengths = torch.tensor([10, 4, 7])
     base = torch.randint(0, K, (3, 10))
-    codes = generate_residual(res, base, cond, lengths, generator=torch.Generator().manual_seed(0))
+    codes = predict_residual_layers(res, base, cond, lengths, generator=torch.Generator().manual_seed(0))
     q = res.num_quantizers
     valid = torch.arange(10)[None] < lengths[:, None]
     assert codes.shape == (3, 10, q)
     assert torch.equal(codes[..., 0][valid], base[valid])
     assert (codes[valid] >= 0).all() and (codes[valid] < K).all()
     assert (codes[~valid] == -1).all()
-    again = generate_residual(res, base, cond, lengths, generator=torch.Generator().manual_seed(0))
+    again = predict_residual_layers(res, base, cond, lengths, generator=torch.Generator().manual_seed(0))
     assert torch.equal(codes, again)
 
 
@@ -336,5 +338,54 @@ def test_generation_restores_every_submodules_mode():
     branch = ControlBranch(ControlConfig(transformer=base.config), base=base).eval()
     wrapper = ControlledTransformer(base, branch)  # nn.Module starts in training mode
     assert wrapper.training and not base.training
-    generate_base(wrapper, torch.randn(2, COND_DIM), [4, 3], steps=2, generator=torch.Generator().manual_seed(0))
+    control = torch.zeros(2, 4, base.config.latent_dim)  # the encoding of an empty control signal
+    unmask_base_layer(wrapper, torch.randn(2, COND_DIM), [4, 3], SamplingConfig(steps=2), control=control,
+                      generator=torch.Generator().manual_seed(0))
     assert wrapper.training and not any(m.training for m in [*base.modules(), *branch.modules()])
+
+
+def test_a_network_that_copies_its_input_gets_no_credit():
+    """The training loss feeds corrupted ids and scores the true ones: a network that echoes its input (the bug
+    of feeding unmasked ids, which lets a model learn to copy) scores badly, one that knows the ids scores ~0."""
+    model = base_model()
+    codes, cond, _ = batch(b=4, n=12, seed=5)
+    lengths = torch.tensor([12, 7, 10, 12])
+    ids = codes[..., 0]
+    seen = []
+
+    def echo(input_ids, cond, lengths):
+        seen.append(input_ids)
+        return 50.0 * torch.nn.functional.one_hot(input_ids.clamp(max=K - 1), K).float()
+
+    def oracle(input_ids, cond, lengths):
+        return 50.0 * torch.nn.functional.one_hot(ids, K).float()
+
+    g = torch.Generator().manual_seed(0)
+    echoed = masked_transformer_loss(model, ids, cond, lengths, generator=g, network=echo)
+    known = masked_transformer_loss(model, ids, cond, lengths, generator=torch.Generator().manual_seed(0),
+                                    network=oracle)
+    assert known.loss < 1e-6 and known.accuracy == 1.0
+    assert echoed.loss > 5.0 and echoed.accuracy < 0.5
+    valid = torch.arange(12)[None] < lengths[:, None]
+    corrupted = (seen[0] != ids) & valid
+    assert corrupted.any() and (seen[0][corrupted & (seen[0] >= K)] == model.mask_id).all()
+    assert (seen[0][~valid] == model.pad_id).all()
+
+
+def test_residual_loss_reads_only_the_layers_below_the_predicted_one():
+    res = residual_model().eval()
+    codes, cond, lengths = batch(b=3, n=12, seed=6)
+    calls = []
+
+    def spy(codes_in, cond, lengths, *, q):
+        calls.append((codes_in.clone(), q.clone()))
+        return res(codes_in, cond, lengths, q=q)
+
+    residual_transformer_loss(res, codes, cond, lengths, generator=torch.Generator().manual_seed(0), network=spy)
+    (seen, q), = calls
+    assert ((q >= 1) & (q < res.num_quantizers)).all()
+    changed = codes.clone()
+    for b in range(3):
+        changed[b, :, q[b]:] = (changed[b, :, q[b]:] + 1) % K  # the target layer and above
+    with torch.no_grad():
+        torch.testing.assert_close(res(changed, cond, lengths, q=q), res(codes, cond, lengths, q=q))

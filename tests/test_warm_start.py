@@ -6,12 +6,8 @@ import torch
 from maskcontrol.motion import feature_layout as layout
 from maskcontrol.motion import features as F
 from maskcontrol.motion import skeleton as sk
-from maskcontrol.generation.guidance import SCHEDULES, OptimizationSchedule
-from maskcontrol.generation.generate import (
-    ControlTensors,
-    differenced_target_loss,
-    joint_target_loss,
-)
+from maskcontrol.generation.schedule import SCHEDULES
+from maskcontrol.generation.targets import ControlTensors, differenced_target_loss, joint_target_loss
 from maskcontrol.generation.warm_start import EDITABLE_CHANNELS, solve_edit, warm_start_latent
 
 
@@ -95,10 +91,8 @@ def test_warm_start_keeps_a_latent_that_meets_its_targets_and_moves_one_that_doe
         decoded = models.normalizer.denormalize(models.tokenizer.decode_embedding(latent))
     own = F.features_to_joints(decoded)
     control = _control(list(range(0, 36, 4)), [sk.PELVIS, sk.LEFT_WRIST], own, batch=2)
-    fast = SCHEDULES["fast"]
-
     def start_for(targets):
-        return warm_start_latent(models.tokenizer, models.normalizer, latent, fast, targets=targets,
+        return warm_start_latent(models.tokenizer, models.normalizer, latent, targets=targets,
                                  weights=control.mask.float(), pad=pad)
 
     kept = start_for(own)  # every target already met: a zero edit, the latent itself
@@ -111,13 +105,8 @@ def test_warm_start_keeps_a_latent_that_meets_its_targets_and_moves_one_that_doe
     assert torch.equal(moved[1, 9:], torch.zeros_like(moved[1, 9:]))
 
 
-def test_schedule_validates_the_new_fields():
-    for bad in ({"warm_start_ridge": 0.0}, {"warm_start_width": 0.0}, {"absolute_weight": -0.1}):
-        try:
-            OptimizationSchedule(**bad)
-        except ValueError:
-            continue
-        raise AssertionError(f"{bad} accepted")
-    fast = SCHEDULES["fast"]
-    assert fast.warm_start and fast.differenced_residuals
-    assert not SCHEDULES["paper"].differenced_residuals and not SCHEDULES["paper"].warm_start
+def test_fast_and_accurate_use_the_warm_start_and_differenced_residuals():
+    for name in ("fast", "accurate"):
+        latent = SCHEDULES[name].latent
+        assert latent.warm_start and latent.differenced_residuals and latent.optimizer == "lbfgs"
+    assert not SCHEDULES["paper"].latent.differenced_residuals and not SCHEDULES["paper"].latent.warm_start

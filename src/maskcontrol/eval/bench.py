@@ -13,7 +13,7 @@ model, the same prompts, the same control targets and the same random seeds:
                 (`features_to_joints`), forward and backward; plus uncontrolled generation speed.
 
 Targets come from the ground-truth joints of the data's test split (the first `length` frames of clips at least
-that long), or, without a data folder, from procedurally synthesized clips (`maskcontrol.data.synth.generator`). A model folder
+that long), or, without a data folder, from procedurally synthesized clips (`maskcontrol.data.synth`). A model folder
 is loaded as trained; a preset name builds a randomly initialised model of that size, which is only good for
 timing (its control errors are meaningless).
 
@@ -51,13 +51,16 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from maskcontrol.generation import generate as sampling
+from maskcontrol.generation import generate as generation
 from maskcontrol.motion import skeleton as sk
+from maskcontrol.data.synth.writer import synthesize_clip
 from maskcontrol.errors import InputError
 from maskcontrol.files import atomic_write
-from maskcontrol.generation.guidance import SCHEDULES, OptimizationSchedule
+from maskcontrol.generation.schedule import SCHEDULES, LatentOptimization, LogitsOptimization, OptimizationSchedule
 from maskcontrol.eval.metrics import control_errors
-from maskcontrol.generation.generate import ControlTensors, MotionModels, generate_motion
+from maskcontrol.generation.generate import MotionModels, generate_motion
+from maskcontrol.generation.targets import ControlTensors
+from maskcontrol.generation.unmasking import SamplingConfig
 
 BENCH_FORMAT = 1
 DEFAULT_CASES = ("sparse_pelvis", "dense_pelvis", "multi_joint")
@@ -65,10 +68,6 @@ DEFAULT_SCHEDULES = ("paper", "fast")
 DEFAULT_BATCH_SIZES = (1, 32)
 COMPONENTS = ("transformer", "control_branch", "residual", "decoder_forward", "decoder_backward",
               "kinematics_forward", "kinematics_backward")
-# The issue's goals (small model, 2 CPU cores).
-GOAL_SPEEDUP = 20.0
-GOAL_CONTROLLED_SECONDS = 2.0
-GOAL_UNCONTROLLED_SECONDS = 0.3
 
 
 # ---------------------------------------------------------------------------------------------------- cases
@@ -200,9 +199,7 @@ def data_samples(data_dir: str | Path, count: int, *, length: int | None = sk.MA
 
 def synthetic_samples(count: int, *, length: int | None = sk.MAX_FRAMES, seed: int = 0,
                       max_tries: int | None = None) -> list[BenchSample]:
-    """Plausible targets without a data set: procedurally synthesized clips (`maskcontrol.data.synth.generator`)."""
-    from maskcontrol.data.synth.generator import synthesize_clip
-
+    """Plausible targets without a data set: procedurally synthesized clips (`maskcontrol.data.synth`)."""
     max_tries = max_tries or 40 * count
     found: list[BenchSample] = []
     for index in range(max_tries):
@@ -355,12 +352,12 @@ def instrument(models: MotionModels, device: torch.device) -> Iterator[_Clock]:
     decoder = models.tokenizer.decoder
     decoder.forward = _timed(decoder.forward, clock, "decoder", backward=True)
     patched.append(decoder)
-    original_kinematics = sampling.features_to_joints
-    sampling.features_to_joints = _timed(original_kinematics, clock, "kinematics", backward=True)
+    original_kinematics = generation.features_to_joints
+    generation.features_to_joints = _timed(original_kinematics, clock, "kinematics", backward=True)
     try:
         yield clock
     finally:
-        sampling.features_to_joints = original_kinematics
+        generation.features_to_joints = original_kinematics
         for module in patched:
             del module.forward
 
@@ -544,16 +541,13 @@ def _component_split(clock: _Clock, total: float, motions: int) -> dict:
 
 def scaled_schedule(schedule: OptimizationSchedule, scale: float) -> OptimizationSchedule:
     """The schedule with every iteration count multiplied by `scale` (rounded; 0 keeps 0)."""
-    return dataclasses.replace(
-        schedule,
-        step_iterations=tuple(int(round(i * scale)) for i in schedule.step_iterations) or (0,),
-        final_iterations=int(round(schedule.final_iterations * scale)),
-        iterations_per_extra_joint=int(round(schedule.iterations_per_extra_joint * scale)),
-    )
+    logits = LogitsOptimization(tuple(int(round(i * scale)) for i in schedule.logits.iterations))
+    latent = dataclasses.replace(schedule.latent, iterations=int(round(schedule.latent.iterations * scale)))
+    return dataclasses.replace(schedule, logits=logits, latent=latent)
 
 
 def _iterations(schedule: OptimizationSchedule, steps: int) -> int:
-    return sum(schedule.iterations_at(s) for s in range(steps)) + schedule.final_iterations
+    return sum(schedule.logits.at(s) for s in range(steps)) + schedule.latent.iterations
 
 
 def _extrapolated(models: MotionModels, items: list[_Batch], schedule: OptimizationSchedule, scale: float,
@@ -598,7 +592,7 @@ def _warm_up(models: MotionModels, samples: list[BenchSample], cond: Tensor, bat
     for mask in masks:
         mask[:, sk.PELVIS] = True
     items = _batches(samples, cond, masks, batch, 1, seed, device)[:1]
-    brief = OptimizationSchedule(step_iterations=(1,), final_iterations=3, final_optimizer="lbfgs")
+    brief = OptimizationSchedule(LogitsOptimization((1,)), LatentOptimization(3, "lbfgs"))
     _generate(models, dataclasses.replace(items[0], control=None), "none", device)
     _generate(models, items[0], brief, device)
 
@@ -658,7 +652,7 @@ def run_bench(
     cond, text_info = encode_prompts(pipe, [s.text for s in samples], seed=seed)
     generator = torch.Generator().manual_seed(seed)
     masks = {case.name: [case_mask(case, s.length, s.length, generator) for s in samples] for case in cases}
-    steps = sampling.SamplingConfig().steps
+    steps = SamplingConfig().steps
     result: dict = {
         "format": BENCH_FORMAT,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -681,8 +675,8 @@ def run_bench(
             "seconds_per_motion = wall time of generate_motion / motions (text vectors encoded beforehand); "
             "cpu_seconds_per_motion = process CPU time (all threads) / motions",
             "errors: metrics.control_errors (frame reduction); over_*_pct = share of controlled locations",
-            "goals: the issue's targets (fast >= 20x paper at <= average error on every case; a controlled "
-            "196-frame motion <= 2 s and an uncontrolled one <= 0.3 s, for the small model on 2 CPU cores)",
+            "summary: the smallest speed-up of fast over paper, the largest error ratio fast / paper, the "
+            "slowest controlled and the uncontrolled seconds per motion at batch 1",
         ],
     }
     if (info or {}).get("random_weights"):
@@ -723,7 +717,7 @@ def run_bench(
 
 
 def summarize(result: dict) -> None:
-    """Add speed-ups and error ratios against the paper schedule, and the issue's goals, to `result`."""
+    """Add speed-ups and error ratios against the paper schedule, and their extremes, to `result`."""
     comparisons: dict = {}
     for case, by_schedule in result["results"].items():
         paper = by_schedule.get("paper", {})
@@ -741,32 +735,23 @@ def summarize(result: dict) -> None:
                                                    / max(base["errors"]["avg_err_cm"], 1e-9))
             comparisons.setdefault(case, {})[name] = row
     result["vs_paper"] = comparisons
-    goals: dict = {}
+    summary: dict = {}
     rows = [by.get("fast") for by in comparisons.values() if by.get("fast")]
     for key in (f"batch_{b}" for b in result["settings"]["batch_sizes"]):
         speedups = [row.get(f"speedup_{key}") for row in rows]
         if rows and None not in speedups:
-            goals[f"min_speedup_{key}"] = min(speedups)
-            goals[f"fast_{GOAL_SPEEDUP:g}x_faster_every_case_{key}"] = min(speedups) >= GOAL_SPEEDUP
+            summary[f"min_speedup_{key}"] = min(speedups)
     ratios = [row.get("avg_err_ratio_batch_1") for row in rows]
     if rows and None not in ratios:
-        goals["max_avg_err_ratio_batch_1"] = max(ratios)
-        goals["fast_error_not_worse_every_case"] = max(ratios) <= 1.0
-    full_length = result.get("data", {}).get("lengths") == [sk.MAX_FRAMES]
+        summary["max_avg_err_ratio_batch_1"] = max(ratios)
     fast_times = [by["fast"]["batch_1"]["seconds_per_motion"] for by in result["results"].values()
                   if "batch_1" in by.get("fast", {})]
     if fast_times:
-        goals["fast_controlled_max_seconds_batch_1"] = max(fast_times)
-        if full_length:
-            goals[f"fast_controlled_196_under_{GOAL_CONTROLLED_SECONDS:g}s"] = (
-                max(fast_times) <= GOAL_CONTROLLED_SECONDS)
+        summary["fast_controlled_max_seconds_batch_1"] = max(fast_times)
     free = result.get("uncontrolled", {}).get("batch_1")
     if free:
-        goals["uncontrolled_seconds_batch_1"] = free["seconds_per_motion"]
-        if full_length:
-            goals[f"uncontrolled_196_under_{GOAL_UNCONTROLLED_SECONDS:g}s"] = (
-                free["seconds_per_motion"] <= GOAL_UNCONTROLLED_SECONDS)
-    result["goals"] = goals
+        summary["uncontrolled_seconds_batch_1"] = free["seconds_per_motion"]
+    result["summary"] = summary
 
 
 # ---------------------------------------------------------------------------------------------------- report
@@ -793,7 +778,7 @@ def _seconds(run: dict | None) -> str:
 
 
 def format_markdown(result: dict) -> str:
-    """The result as Markdown: a header, one table row per (case, schedule), the uncontrolled row, goals."""
+    """The result as Markdown: a header, one table row per (case, schedule), the uncontrolled row, a summary."""
     batches = [f"batch_{b}" for b in result["settings"]["batch_sizes"]]
     model, machine = result["model"], result["machine"]
     weights = " — random weights, errors meaningless" if model.get("random_weights") else ""
@@ -832,8 +817,8 @@ def format_markdown(result: dict) -> str:
     if extrapolated:
         lines += ["", "\\* extrapolated linearly in the iteration count from a run with a fraction of the "
                   "iterations (errors are from the first batch size)."]
-    if result.get("goals"):
-        lines += ["", "Goals: " + ", ".join(f"{k} = {_fmt(v)}" for k, v in result["goals"].items())]
+    if result.get("summary"):
+        lines += ["", "Summary: " + ", ".join(f"{k} = {_fmt(v)}" for k, v in result["summary"].items())]
     return "\n".join(lines) + "\n"
 
 
@@ -890,7 +875,7 @@ def bench(
         info["targets"] = f"ground-truth joints of the test split of {data_dir}"
     else:
         sample_list = synthetic_samples(samples, length=length, seed=seed)
-        info["targets"] = "procedurally synthesized clips (maskcontrol.data.synth.generator)"
+        info["targets"] = "procedurally synthesized clips (maskcontrol.data.synth)"
     result = run_bench(pipe, sample_list, cases=case_list, schedules=schedule_list, batch_sizes=sizes,
                        batch_repeats=batch_repeats, paper_batch_scale=paper_batch_scale, seed=seed, info=info,
                        out=out, progress=progress)

@@ -63,7 +63,7 @@ from torch.nn.utils.rnn import pack_padded_sequence
 from torch.utils.data import default_collate
 
 from maskcontrol.motion import skeleton as sk
-from maskcontrol.models.config import MINILM_DIM, _Config, _check, _positive_int, _probability
+from maskcontrol.models.config import MINILM_DIM, Config, require, require_positive_int, require_probability
 from maskcontrol.errors import InputError
 from maskcontrol.motion.features import Normalizer
 from maskcontrol.motion.feature_layout import FEATURE_DIM, FOOT_CONTACT
@@ -320,7 +320,7 @@ class MiniLMWordVectorizer(WordVectorizer):
 
 
 @dataclass(frozen=True)
-class EvaluatorConfig(_Config):
+class EvaluatorConfig(Config):
     """Sizes of the text-motion matching model (defaults: the official sizes, with MiniLM's 384-d words)."""
 
     word_dim: int = MINILM_DIM  # word-vector size D: 384 for MiniLMWordVectorizer, 300 for the official GloVe
@@ -340,14 +340,14 @@ class EvaluatorConfig(_Config):
             "word_dim", "max_text_len", "text_hidden", "motion_hidden", "movement_hidden", "movement_latent",
             "coemb_dim", "max_motion_len",
         ):  # fmt: skip
-            _positive_int(name, getattr(self, name))
-        _check(self.pos_dim == NUM_POS, f"pos_dim must be {NUM_POS} (the POS classes), got {self.pos_dim}")
-        _check(self.unit_length == 4, f"unit_length must be 4 (two stride-2 convs), got {self.unit_length}")
-        _check(
+            require_positive_int(name, getattr(self, name))
+        require(self.pos_dim == NUM_POS, f"pos_dim must be {NUM_POS} (the POS classes), got {self.pos_dim}")
+        require(self.unit_length == 4, f"unit_length must be 4 (two stride-2 convs), got {self.unit_length}")
+        require(
             self.max_motion_len % self.unit_length == 0,
             f"max_motion_len={self.max_motion_len} must be a multiple of unit_length={self.unit_length}",
         )
-        _probability("dropout", self.dropout)
+        require_probability("dropout", self.dropout)
 
     @classmethod
     def tiny(cls, word_dim: int = MINILM_DIM) -> EvaluatorConfig:

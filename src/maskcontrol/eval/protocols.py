@@ -292,7 +292,8 @@ class PipelineGenerator:
 
     def __call__(self, request: GenerationRequest) -> GeneratedBatch:
         from maskcontrol.generation.control import stack_controls
-        from maskcontrol.generation.generate import ControlTensors, generate_motion
+        from maskcontrol.generation.generate import generate_motion
+        from maskcontrol.generation.targets import ControlTensors
 
         pipe = self.pipeline
         lengths = torch.tensor(request.lengths, device=pipe.device)
@@ -803,7 +804,7 @@ def evaluate(
     """
     from tqdm.auto import tqdm
 
-    from maskcontrol.generation.guidance import schedule_from_name
+    from maskcontrol.generation.schedule import schedule_from_name
 
     started = time.perf_counter()
     protocol = get_protocol(protocol)
@@ -1088,7 +1089,7 @@ def run_evaluation(
 ) -> EvaluationResult:
     """`maskcontrol evaluate`: validate the arguments, load the model and evaluator, evaluate, write files.
     Numeric arguments may be strings (from the command line); bad ones raise a one-line InputError."""
-    from maskcontrol.generation.guidance import schedule_from_name
+    from maskcontrol.generation.schedule import schedule_from_name
     from maskcontrol.generation.pipeline import MaskControlPipeline, default_model_dir
 
     protocol_obj = get_protocol(protocol)

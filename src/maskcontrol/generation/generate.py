@@ -1,12 +1,13 @@
-"""Controlled motion generation: the one generation path of the library (text-only, joint control, objectives).
+"""Controlled motion generation: the one generation path of the library (text only, joint control, objectives).
 
-generate_motion
-  1. base layer by confidence-based unmasking (`transformer.generate_base`, the one unmasking loop), through
-     the control branch when one is given (the Logits Regularizer) and with a per-step hook that runs
-     Logits Optimization and refreshes the control signal from the optimised logits;
-  2. residual layers (`transformer.generate_residual`);
-  3. optimisation of the final continuous latent (from a feature-space warm start, `warm_start.py`, when the
-     schedule asks), then decoding to features and joints.
+`generate_motion`, top to bottom:
+  1. the base layer by confidence-based unmasking (`unmasking.unmask_base_layer`), through the control branch
+     (the Logits Regularizer) when there are joint targets, with a per-step hook (`StepSteering`) that runs the
+     per-step Logits Optimization and returns the control encoding of the next step;
+  2. the residual layers (`unmasking.predict_residual_layers`);
+  3. the optimisation of the final continuous latent, from the feature-space warm start when the schedule asks
+     (`warm_start.py`);
+  4. decoding to features and joints.
 """
 
 from __future__ import annotations
@@ -18,58 +19,30 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from maskcontrol.motion import skeleton as sk
-from maskcontrol.models.config import _Config
-from maskcontrol.models.control_branch import ControlBranch, ControlledTransformer, control_input
-from maskcontrol.motion.features import Normalizer, features_to_joints
-from maskcontrol.generation.guidance import (
-    OptimizationSchedule,
+from maskcontrol.generation.logits_optimization import (
+    DES_TEMPERATURE,
     des_embedding,
     optimize_latent,
     optimize_logits,
-    schedule_from_name,
 )
-from maskcontrol.models.tokenizer import MotionTokenizer
-from maskcontrol.models.transformer import (
-    MaskedTransformer,
-    ResidualTransformer,
-    generate_base,
-    generate_residual,
-    lengths_to_valid,
+from maskcontrol.generation.schedule import OptimizationSchedule, schedule_from_name
+from maskcontrol.generation.targets import (
+    ControlTensors,
+    differenced_target_loss,
+    joint_target_loss,
+    max_target_error,
 )
+from maskcontrol.generation.unmasking import SamplingConfig, predict_residual_layers, unmask_base_layer
 from maskcontrol.generation.warm_start import warm_start_latent
+from maskcontrol.models.control_branch import ControlBranch, ControlledTransformer, control_input
+from maskcontrol.models.tokenizer import MotionTokenizer
+from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.motion.features import Normalizer, features_to_joints
+from maskcontrol.padding import valid_mask
 
 Objective = Callable[[Tensor, Tensor], Tensor]  # (joints (B, T, 22, 3), lengths (B,)) -> per-sample loss (B,)
-
-
-@dataclass(frozen=True)
-class SamplingConfig(_Config):
-    """Sampling settings of the masked generative model (MoMask defaults)."""
-
-    steps: int = 10  # unmasking steps of the base layer
-    cond_scale: float = 4.0  # classifier-free guidance of the base layer
-    residual_cond_scale: float = 5.0  # classifier-free guidance of the residual layers
-    temperature: float = 1.0  # sampling temperature of the base layer
-    topk_ratio: float = 0.9  # keep the top (1 - ratio) K codes when sampling
-    gumbel: bool = False  # Gumbel-argmax instead of categorical sampling in the base layer
-
-    def __post_init__(self) -> None:
-        if self.steps < 1:
-            raise ValueError("steps must be >= 1")
-        if self.temperature <= 0:
-            raise ValueError("temperature must be positive")
-
-
-@dataclass
-class ControlTensors:
-    """Batched joint control: targets (B, T, 22, 3) metres, mask (B, T, 22) bool, weights (B, T, 22)."""
-
-    targets: Tensor
-    mask: Tensor
-    weights: Tensor
-
-    def to(self, device: torch.device) -> ControlTensors:
-        return ControlTensors(self.targets.to(device), self.mask.to(device), self.weights.to(device))
+TargetLoss = Callable[[Tensor, ControlTensors], Tensor]  # (joints, control) -> per-sample loss (B,)
 
 
 @dataclass
@@ -87,49 +60,76 @@ class MotionModels:
 class GeneratedMotion:
     features: Tensor  # (B, T, 263) de-normalised, zero after each length
     joints: Tensor  # (B, T, 22, 3) metres, zero after each length
-    codes: Tensor  # (B, N, Q) token ids, -1 at pads
+    # (B, N, Q) token ids sampled before the final-latent optimisation (-1 at pads): decoding them gives the
+    # motion before that optimisation, not `joints` (which come from the optimised continuous latent).
+    sampled_codes: Tensor
     lengths: Tensor  # (B,) frames
-
-
-def joint_target_loss(joints: Tensor, control: ControlTensors) -> Tensor:
-    """Per-sample weighted masked MSE (B,): sum w (pred - target)^2 / (3 sum w) (the authors' `get_loss`)."""
-    w = (control.weights * control.mask.to(control.weights.dtype))[..., None]  # (B, T, 22, 1)
-    squared = ((joints - control.targets) ** 2 * w).sum(dim=(1, 2, 3))
-    return squared / (3 * w.sum(dim=(1, 2, 3))).clamp_min(1e-8)
-
-
-def differenced_target_loss(joints: Tensor, control: ControlTensors, absolute_weight: float = 0.03) -> Tensor:
-    """Per-sample loss (B,) on joint targets whose residuals are differenced along each joint's controlled frames.
-
-    With r(t) = pred - target at a joint's controlled frames t_1 < t_2 < ..., the terms are r(t_1) and
-    r(t_k) - r(t_{k-1}), plus `absolute_weight` x every r(t): zero exactly where `joint_target_loss` is, but a
-    difference only depends on the frames between its two targets, while a position integrates the root
-    velocities of every earlier frame, so the least-squares problem is much better conditioned. Weighted and
-    normalised as `joint_target_loss`.
-    """
-    mask = control.mask  # (B, T, 22)
-    w = (control.weights * mask.to(control.weights.dtype))[..., None]  # (B, T, 22, 1)
-    residual = joints - control.targets  # (B, T, 22, 3)
-    frames = torch.arange(mask.shape[1], device=mask.device)[None, :, None].expand_as(mask)
-    last = torch.where(mask, frames, torch.full_like(frames, -1)).cummax(dim=1).values  # latest controlled <= t
-    previous = torch.cat([torch.full_like(last[:, :1], -1), last[:, :-1]], dim=1)  # latest controlled < t
-    earlier = torch.gather(residual, 1, previous.clamp_min(0)[..., None].expand_as(residual))
-    difference = residual - earlier * (previous >= 0)[..., None].to(residual.dtype)
-    squared = ((difference ** 2 + absolute_weight * residual ** 2) * w).sum(dim=(1, 2, 3))
-    return squared / (3 * w.sum(dim=(1, 2, 3))).clamp_min(1e-8)
-
-
-def max_target_error(joints: Tensor, control: ControlTensors) -> Tensor:
-    """Largest distance (B,) in metres between a controlled joint and its target; 0 without targets."""
-    distance = (joints - control.targets).norm(dim=-1)  # (B, T, 22)
-    return distance.masked_fill(~control.mask, 0.0).flatten(1).max(dim=1).values
 
 
 def decode_latent(models: MotionModels, latent: Tensor, lengths: Tensor) -> tuple[Tensor, Tensor]:
     """Features (B, T, 263) and joints (B, T, 22, 3) from a latent (B, N, D); zero after each length."""
     features = models.normalizer.denormalize(models.tokenizer.decode_embedding(latent))
-    valid = (torch.arange(features.shape[1], device=features.device)[None] < lengths[:, None])[..., None]
-    return features * valid, features_to_joints(features, lengths)
+    features = features * valid_mask(lengths, features.shape[1])[..., None]
+    return features, features_to_joints(features, lengths)
+
+
+def decode_joints(models: MotionModels, lengths: Tensor, latent: Tensor) -> Tensor:
+    """Joints (B, T, 22, 3) of a latent (B, N, D), for the optimisers' decode functions."""
+    return decode_latent(models, latent, lengths)[1]
+
+
+def guidance_loss(
+    joints: Tensor,
+    *,
+    control: ControlTensors | None,
+    objective: Objective | None,
+    lengths: Tensor,
+    target_loss: TargetLoss = joint_target_loss,
+) -> Tensor:
+    """Per-sample loss (B,) that Logits Optimization minimises: the joint-target loss plus the objective."""
+    total = torch.zeros(joints.shape[0], device=joints.device, dtype=joints.dtype)
+    if control is not None:
+        total = total + target_loss(joints, control)
+    if objective is not None:
+        total = total + objective(joints, lengths)
+    return total
+
+
+@dataclass
+class StepSteering:
+    """The per-step hook of the unmasking loop (`unmasking.StepHook`): Logits Optimization of the step's logits
+    (when the schedule asks), then the control encoding of the next step from the motion of the (optimised)
+    logits (the Logits Regularizer reads the residual to the current motion)."""
+
+    models: MotionModels
+    schedule: OptimizationSchedule
+    decode: Callable[[Tensor], Tensor]  # latent (B, N, D) -> joints (B, T, 22, 3)
+    loss: Callable[[Tensor], Tensor] | None  # joints -> per-sample loss (B,), None: no optimisation
+    error: Callable[[Tensor], Tensor] | None  # joints -> per-sample max target error (B,), for the early stop
+    control: ControlTensors | None  # targets the control branch reads, None: no branch
+    pad: Tensor  # (B, N) bool, padding tokens
+    generator: torch.Generator | None
+
+    def __call__(
+        self, step: int, logits: Tensor, is_masked: Tensor, encoding: Tensor | None
+    ) -> tuple[Tensor, Tensor | None]:
+        codebook = self.models.tokenizer.codebook(0)  # (K, D)
+        if self.loss is not None:
+            logits = optimize_logits(
+                logits, codebook, self.decode, self.loss, self.schedule.logits.at(step),
+                tolerance=self.schedule.tolerance, error_fn=self.error, pad=self.pad, generator=self.generator,
+            )
+        if self.control is not None:
+            with torch.no_grad():
+                expected = des_embedding(logits, codebook, temperature=DES_TEMPERATURE)  # (B, N, D)
+                encoding = control_encoding(self.models.control_branch, self.control,
+                                            self.decode(expected.masked_fill(self.pad[..., None], 0.0)))
+        return logits, encoding
+
+
+def control_encoding(branch: ControlBranch, control: ControlTensors, current: Tensor) -> Tensor:
+    """The control branch's encoding (B, N, D) of the targets against the current motion's joints (B, T, 22, 3)."""
+    return branch.encode(control_input(control.targets, control.mask, current, branch.config.joints))
 
 
 def generate_motion(
@@ -150,97 +150,63 @@ def generate_motion(
     joints. Without either, this is plain text-to-motion. `use_control_branch=False` skips the Logits
     Regularizer (ablation); a schedule of "none" skips Logits Optimization.
     """
-    sampling = sampling or SamplingConfig()
     schedule = schedule_from_name(schedule)
     device = cond.device
     lengths = torch.as_tensor(lengths, device=device)
     if bool((lengths % sk.UNIT_LENGTH != 0).any()) or int(lengths.min()) < sk.UNIT_LENGTH:
         raise ValueError(f"lengths must be positive multiples of {sk.UNIT_LENGTH} frames, got {lengths.tolist()}")
-    tokens = lengths // sk.UNIT_LENGTH
+    tokens = lengths // sk.UNIT_LENGTH  # (B,)
     num_tokens = int(tokens.max())
     frames = num_tokens * sk.UNIT_LENGTH
-    pad = ~lengths_to_valid(tokens, num_tokens)  # (B, N)
+    pad = ~valid_mask(tokens, num_tokens)  # (B, N)
     if control is not None:
-        control = control.to(device)
         if control.targets.shape[1] != frames:
             raise ValueError(f"control targets must have {frames} frames (4 x max tokens)")
-        control = ControlTensors(control.targets, control.mask & _frame_valid(lengths, frames)[..., None],
-                                 control.weights)
+        control = control.to(device).within(valid_mask(lengths, frames))
         if not bool(control.mask.any()):
             control = None
-
-    def loss_on(target_loss: Callable[[Tensor, ControlTensors], Tensor]) -> Callable[[Tensor], Tensor]:
-        def loss(joints: Tensor) -> Tensor:  # per-sample loss (B,) of joints (B, T, 22, 3)
-            total = torch.zeros(joints.shape[0], device=device, dtype=joints.dtype)
-            if control is not None:
-                total = total + target_loss(joints, control)
-            if objective is not None:
-                total = total + objective(joints, lengths)
-            return total
-        return loss
-
-    loss_fn = loss_on(joint_target_loss)
-    final_loss_fn = loss_on(  # the final latent's loss
-        functools.partial(differenced_target_loss, absolute_weight=schedule.absolute_weight)
-        if schedule.differenced_residuals else joint_target_loss)
-
-    error_fn = (lambda joints: max_target_error(joints, control)) if control is not None and objective is None else None
     guided = control is not None or objective is not None
-    codebook = models.tokenizer.codebook(0)  # (K, D)
+    decode = functools.partial(decode_joints, models, lengths)
+    loss = functools.partial(guidance_loss, control=control, objective=objective, lengths=lengths)
+    error = functools.partial(max_target_error, control=control) if control is not None and objective is None else None
+    branch = models.control_branch if control is not None and use_control_branch else None
 
-    def decode_joints(latent: Tensor) -> Tensor:
-        return decode_latent(models, latent, lengths)[1]
-
+    # 1. The base layer, through the control branch, with the per-step Logits Optimization.
     model: MaskedTransformer | ControlledTransformer = models.transformer
-    controlled = control is not None and use_control_branch and models.control_branch is not None
-    if controlled:
-        model = ControlledTransformer(models.transformer, models.control_branch)
-        with torch.no_grad():
-            uniform = codebook.mean(0).expand(len(lengths), num_tokens, -1).masked_fill(pad[..., None], 0.0)
-            model.set_signal(control_input(control.targets, control.mask, decode_joints(uniform),
-                                           models.control_branch.config.joints))
+    encoding = None
+    if branch is not None:
+        model = ControlledTransformer(models.transformer, branch)
+        with torch.no_grad():  # the first step sees the motion of the uniform (codebook mean) latent
+            uniform = models.tokenizer.codebook(0).mean(0).expand(len(lengths), num_tokens, -1)
+            encoding = control_encoding(branch, control, decode(uniform.masked_fill(pad[..., None], 0.0)))
+    steering = None
+    if guided or branch is not None:
+        steering = StepSteering(models, schedule, decode, loss if guided else None, error,
+                                control if branch is not None else None, pad, generator)
+    ids = unmask_base_layer(model, cond, tokens, sampling, control=encoding, step_hook=steering,
+                            generator=generator)  # (B, N)
 
-    def hook(step: int, logits: Tensor, ids: Tensor, is_masked: Tensor) -> Tensor:
-        if guided:
-            logits = optimize_logits(
-                logits, codebook, decode_joints, loss_fn, schedule.iterations_at(step), schedule,
-                error_fn=error_fn, pad=pad, generator=generator,
-            )
-        if controlled:
-            with torch.no_grad():
-                current = des_embedding(logits, codebook, temperature=schedule.temperature).masked_fill(
-                    pad[..., None], 0.0)
-                model.set_signal(control_input(control.targets, control.mask, decode_joints(current),
-                                               models.control_branch.config.joints))
-        return logits
-
+    # 2. The residual layers.
+    if models.residual is not None:
+        codes = predict_residual_layers(models.residual, ids, cond, tokens, sampling, generator=generator)
+    else:
+        codes = ids[..., None]  # (B, N, 1)
     with torch.no_grad():
-        ids = generate_base(
-            model, cond, tokens, steps=sampling.steps, cond_scale=sampling.cond_scale,
-            temperature=sampling.temperature, topk_ratio=sampling.topk_ratio, gumbel=sampling.gumbel,
-            generator=generator, logits_hook=hook if (guided or controlled) else None,
-        )
-        if models.residual is not None:
-            codes = generate_residual(
-                models.residual, ids, cond, tokens, cond_scale=sampling.residual_cond_scale,
-                topk_ratio=sampling.topk_ratio, generator=generator,
-            )
-        else:
-            codes = ids[..., None]
         latent = models.tokenizer.codes_to_embedding(codes)  # (B, N, D)
-    if guided and schedule.final_iterations > 0:
-        joint_counts = control.mask.any(dim=1).sum(-1) if control is not None else torch.ones_like(lengths)  # (B,)
-        budgets = schedule.final_budgets(joint_counts)
-        if control is not None and schedule.warm_start:
-            latent = warm_start_latent(
-                models.tokenizer, models.normalizer, latent, schedule, targets=control.targets,
-                weights=control.weights * control.mask.to(control.weights.dtype), pad=pad)
-        latent = optimize_latent(latent, decode_joints, final_loss_fn, int(budgets.max()), schedule,
-                                 error_fn=error_fn, pad=pad, budgets=budgets)
+
+    # 3. The final continuous latent.
+    stage = schedule.latent
+    if guided and stage.iterations > 0:
+        if control is not None and stage.warm_start:
+            latent = warm_start_latent(models.tokenizer, models.normalizer, latent, targets=control.targets,
+                                       weights=control.masked_weights, pad=pad)
+        target_loss = differenced_target_loss if stage.differenced_residuals else joint_target_loss
+        final_loss = functools.partial(guidance_loss, control=control, objective=objective, lengths=lengths,
+                                       target_loss=target_loss)
+        latent = optimize_latent(latent, decode, final_loss, stage, tolerance=schedule.tolerance, error_fn=error,
+                                 pad=pad)
+
+    # 4. Decoding.
     with torch.no_grad():
         features, joints = decode_latent(models, latent.masked_fill(pad[..., None], 0.0), lengths)
-    return GeneratedMotion(features=features, joints=joints, codes=codes, lengths=lengths)
-
-
-def _frame_valid(lengths: Tensor, frames: int) -> Tensor:
-    return torch.arange(frames, device=lengths.device)[None] < lengths[:, None]  # (B, T)
+    return GeneratedMotion(features=features, joints=joints, sampled_codes=codes, lengths=lengths)

@@ -17,14 +17,22 @@ import torch
 from torch import Tensor, nn
 
 from maskcontrol.motion import skeleton as sk
-from maskcontrol.models.checkpoint import load_component, save_component
+from maskcontrol.models.checkpoint import (
+    NORMALIZER_FILE,
+    load_component,
+    load_model_normalizer,
+    read_pipeline_info,
+    save_component,
+    write_pipeline_info,
+)
 from maskcontrol.generation.control import ControlSignal, stack_controls
 from maskcontrol.models.control_branch import ControlBranch
 from maskcontrol.errors import InputError
 from maskcontrol.motion.features import Normalizer
-from maskcontrol.generation.guidance import OptimizationSchedule
-from maskcontrol.generation.generate import ControlTensors, MotionModels, Objective, SamplingConfig, generate_motion
-from maskcontrol.training.stages import NORMALIZER_FILE, PIPELINE_FILE, read_pipeline_info, write_pipeline_info
+from maskcontrol.generation.schedule import OptimizationSchedule
+from maskcontrol.generation.generate import MotionModels, Objective, generate_motion
+from maskcontrol.generation.targets import ControlTensors
+from maskcontrol.generation.unmasking import SamplingConfig
 from maskcontrol.models.text_encoders import load_text_encoder
 from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
@@ -43,7 +51,9 @@ class MotionOutput:
     lengths: list[int]  # frames
     features: np.ndarray  # (B, T, 263) de-normalised, zero after each length
     joints: np.ndarray  # (B, T, 22, 3) metres, zero after each length
-    codes: np.ndarray  # (B, N, Q)
+    # (B, N, Q) token ids sampled before the final-latent optimisation (-1 at pads); decoding them gives the motion
+    # before that optimisation, not `joints`.
+    sampled_codes: np.ndarray
 
     def motion(self, i: int) -> np.ndarray:
         """Joints (length_i, 22, 3) of sample i."""
@@ -158,11 +168,7 @@ class MaskControlPipeline:
         if not model_dir.is_dir():
             raise InputError(f"model folder not found: {model_dir}")
         info = read_pipeline_info(model_dir)
-        if not isinstance(info, dict) or not isinstance(info.get("text_encoder", "minilm"), str):
-            raise InputError(f"{model_dir / PIPELINE_FILE} must be an object with a text_encoder name")
-        normalizer = Normalizer.load(model_dir / NORMALIZER_FILE) if (model_dir / NORMALIZER_FILE).is_file() else None
-        if normalizer is None:
-            raise InputError(f"{model_dir / NORMALIZER_FILE} not found")
+        normalizer = load_model_normalizer(model_dir)
         for required in ("tokenizer", "transformer"):
             if not (model_dir / required).is_dir():
                 raise InputError(f"model folder {model_dir} has no {required}/ (train it first)")
@@ -232,7 +238,7 @@ class MaskControlPipeline:
             use_control_branch=use_control_branch, generator=generator,
         )
         return MotionOutput(texts, lengths, result.features.cpu().numpy(), result.joints.cpu().numpy(),
-                            result.codes.cpu().numpy())
+                            result.sampled_codes.cpu().numpy())
 
     @staticmethod
     def _controls(control, lengths: list[int]) -> list[ControlSignal | None]:

@@ -64,11 +64,11 @@ import numpy as np
 import torch
 
 from maskcontrol.motion import skeleton as sk
-from maskcontrol.models.config import _Config
+from maskcontrol.models.config import Config
 from maskcontrol.generation.control import ControlSignal
 from maskcontrol.errors import InputError
 from maskcontrol.files import atomic_write
-from maskcontrol.generation.guidance import OptimizationSchedule, schedule_from_name
+from maskcontrol.generation.schedule import OptimizationSchedule, schedule_from_name
 
 logger = logging.getLogger(__name__)
 
@@ -315,7 +315,7 @@ def as_timeline(spec: TimelineSpec | dict | str | Path) -> TimelineSpec:
 
 
 @dataclass(frozen=True)
-class TimelineConfig(_Config):
+class TimelineConfig(Config):
     """How timelines and edits are generated (windows, borders)."""
 
     window: int = sk.MAX_FRAMES  # frames: longest generated window (a multiple of 4, 40..196)

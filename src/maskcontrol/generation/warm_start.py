@@ -6,10 +6,9 @@ of those channels that brings the controlled joints to their targets (Gaussian b
 one per token, `width` frames wide, ridge-regularised) is a linear least-squares problem, solved exactly and
 without the decoder in a few milliseconds (`solve_edit`). The edited motion's local-velocity channels are made to
 agree with its joints, and the start of the final latent is the sampled latent plus the change the tokenizer's
-encoder sees between the edited and the unedited motion (encoding the edited motion outright lost detail that
-the sampled tokens had: FID 2.18 against 1.86 on the pelvis protocol). The edit is not kept as such (the encoder
-does not reproduce it exactly: the root path drifts), but the final-latent L-BFGS starting there reaches a lower
-error in the same number of decoder passes than from the sampled tokens (BENCHMARKS.md, "What was tried").
+encoder sees between the edited and the unedited motion (encoding the edited motion outright loses detail that
+the sampled tokens had; BENCHMARKS.md, "What was tried"). The edit is not kept as such (the encoder does not
+reproduce it exactly: the root path drifts); it is where the final-latent optimisation starts.
 """
 
 from __future__ import annotations
@@ -21,8 +20,10 @@ from maskcontrol.motion import feature_layout as layout
 from maskcontrol.motion import features as F
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import Normalizer
-from maskcontrol.generation.guidance import OptimizationSchedule
 from maskcontrol.models.tokenizer import MotionTokenizer
+
+BUMP_WIDTH_FRAMES = 3.0  # std of the Gaussian bumps of the edit, in frames (a token is 4 frames)
+RIDGE = 1e-2  # penalty per unit squared bump weight (m^2); 1e-6 overfits the targets with wild edits
 
 # Channels the kinematics (`features_to_joints`) read besides the root's yaw rate, which the edit leaves alone
 # (the edit writes exactly these).
@@ -123,7 +124,6 @@ def warm_start_latent(
     tokenizer: MotionTokenizer,
     normalizer: Normalizer,
     latent: Tensor,
-    schedule: OptimizationSchedule,
     *,
     targets: Tensor,
     weights: Tensor,
@@ -134,8 +134,7 @@ def warm_start_latent(
     `weights` (B, T, 22) (zero: free); zero at `pad` (B, N)."""
     with torch.no_grad():
         decoded = normalizer.denormalize(tokenizer.decode_embedding(latent))  # (B, T, 263)
-        edited = solve_edit(decoded, targets, weights, centres=latent.shape[1], width=schedule.warm_start_width,
-                            ridge=schedule.warm_start_ridge)
+        edited = solve_edit(decoded, targets, weights, centres=latent.shape[1], width=BUMP_WIDTH_FRAMES, ridge=RIDGE)
         # The edit as the encoder sees it, added to the sampled latent: a zero edit leaves the latent as it is.
         both = torch.cat([F.with_consistent_velocities(edited), F.with_consistent_velocities(decoded)])  # (2B, T, 263)
         encoded_edit, encoded_base = tokenizer.encode_latent(normalizer.normalize(both)).chunk(2)  # (B, N, D) each

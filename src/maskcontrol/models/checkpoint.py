@@ -1,4 +1,10 @@
-"""Saving and loading: the only module that touches checkpoint files.
+"""Saving and loading: the only module that touches checkpoint files and model folders.
+
+A model folder (what `MaskControlPipeline.from_pretrained` reads and the training stages write):
+  model_dir/pipeline.json         {"format": 1, "text_encoder": "minilm" | "clip:/path"}
+  model_dir/normalizer.npy        feature mean/std (the dataset's, with MoMask's x5 root/contact weighting)
+  model_dir/tokenizer/ transformer/ residual/ control/ evaluator/    one component folder each
+  model_dir/training_state/<component>.pt                              optimizer/scheduler/step, for --resume
 
 A component is an `nn.Module` class with a `config_class` attribute and a constructor that takes that
 config. It is saved as a folder with two files:
@@ -28,10 +34,15 @@ import torch
 from torch import nn
 
 from maskcontrol.errors import InputError
+from maskcontrol.files import atomic_write, read_json
+from maskcontrol.motion.features import Normalizer
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
 FORMAT_VERSION = 1
+NORMALIZER_FILE = "normalizer.npy"
+PIPELINE_FILE = "pipeline.json"
+MAX_CONFIG_BYTES = 1024 * 1024  # a config.json or pipeline.json larger than this is not one of ours
 
 M = TypeVar("M", bound=nn.Module)
 
@@ -110,11 +121,7 @@ def read_component_config(folder: str | os.PathLike) -> tuple[str, dict[str, Any
     path = Path(folder) / CONFIG_NAME
     if not path.is_file():
         raise InputError(f"{path} not found; a component folder needs {CONFIG_NAME} and {WEIGHTS_NAME}")
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError, RecursionError) as e:  # also UnicodeDecodeError, integers of > 4300 digits
-        message = " ".join(str(e).split())[:150]
-        raise InputError(f"{path} is not valid JSON ({message}); re-save the component") from None
+    meta = read_json(path, "component config", max_bytes=MAX_CONFIG_BYTES)
     if not isinstance(meta, dict) or not {"component", "config"} <= set(meta):
         raise InputError(f"{path} lacks the 'component' and 'config' entries; re-save the component")
     if meta.get("format") != FORMAT_VERSION:
@@ -280,3 +287,30 @@ def load_training_state(
     if restore_rng and payload["rng"] is not None:
         _set_rng_state(payload["rng"])
     return TrainingState(step=payload["step"], extra=payload["extra"])
+
+
+# ----------------------------------------------------------------------------------------- model folders
+
+
+def read_pipeline_info(model_dir: Path) -> dict:
+    """The model folder's pipeline.json (an object: the text-encoder choice and the format)."""
+    path = Path(model_dir) / PIPELINE_FILE
+    if not path.is_file():
+        raise InputError(f"{path} not found; train the tokenizer first (maskcontrol train tokenizer)")
+    info = read_json(path, "model description", max_bytes=MAX_CONFIG_BYTES)
+    if not isinstance(info, dict) or not isinstance(info.get("text_encoder", "minilm"), str):
+        raise InputError(f"{path} must hold a JSON object with a text_encoder name")
+    return info
+
+
+def write_pipeline_info(model_dir: Path, info: dict) -> None:
+    model_dir = Path(model_dir)
+    model_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write(model_dir / PIPELINE_FILE, json.dumps(info, indent=2, sort_keys=True) + "\n")
+
+
+def load_model_normalizer(model_dir: Path) -> Normalizer:
+    path = Path(model_dir) / NORMALIZER_FILE
+    if not path.is_file():
+        raise InputError(f"{path} not found; train the tokenizer first (maskcontrol train tokenizer)")
+    return Normalizer.load(path)

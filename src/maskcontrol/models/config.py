@@ -22,35 +22,35 @@ CLIP_DIM = 512  # sentence vector size of CLIP ViT-B/32, the encoder the MoMask/
 MAX_TOKENS = sk.MAX_FRAMES // sk.UNIT_LENGTH  # 49 tokens for the 196-frame window
 
 
-def _check(condition: bool, message: str) -> None:
+def require(condition: bool, message: str) -> None:
     if not condition:
         raise ValueError(message)
 
 
-def _positive_int(name: str, value: Any) -> None:
-    _check(
+def require_positive_int(name: str, value: Any) -> None:
+    require(
         isinstance(value, int) and not isinstance(value, bool) and value > 0,
         f"{name} must be a positive integer, got {value!r}",
     )
 
 
-def _probability(name: str, value: Any, *, allow_one: bool = False) -> None:
+def require_probability(name: str, value: Any, *, allow_one: bool = False) -> None:
     bound = "[0, 1]" if allow_one else "[0, 1)"
     is_number = isinstance(value, int | float) and not isinstance(value, bool)
-    _check(
+    require(
         is_number and 0.0 <= value and (value <= 1.0 if allow_one else value < 1.0),
         f"{name} must be a probability in {bound}, got {value!r}",
     )
 
 
-def _non_negative(name: str, value: Any) -> None:
-    _check(
+def require_non_negative(name: str, value: Any) -> None:
+    require(
         isinstance(value, int | float) and not isinstance(value, bool) and value >= 0.0,
         f"{name} must be a non-negative number, got {value!r}",
     )
 
 
-class _Config:
+class Config:
     """JSON round trip shared by the config dataclasses."""
 
     def to_dict(self) -> dict[str, Any]:
@@ -68,7 +68,7 @@ class _Config:
 
 
 @dataclass(frozen=True)
-class TokenizerConfig(_Config):
+class TokenizerConfig(Config):
     """Residual VQ-VAE (MoMask `RVQVAE`): conv encoder, Q residual EMA quantizers, conv decoder."""
 
     feature_dim: int = FEATURE_DIM  # channels of a motion frame (HumanML3D 263-d features)
@@ -88,23 +88,23 @@ class TokenizerConfig(_Config):
 
     def __post_init__(self) -> None:
         for name in ("feature_dim", "width", "depth", "dilation_growth", "down_t", "code_dim", "num_codes"):
-            _positive_int(name, getattr(self, name))
-        _positive_int("num_quantizers", self.num_quantizers)
-        _check(
+            require_positive_int(name, getattr(self, name))
+        require_positive_int("num_quantizers", self.num_quantizers)
+        require(
             2**self.down_t == sk.UNIT_LENGTH,
             f"down_t={self.down_t} gives {2**self.down_t} frames per token, but the library uses "
             f"UNIT_LENGTH={sk.UNIT_LENGTH}; use down_t=2",
         )
-        _probability("dropout", self.dropout)
-        _probability("quantize_dropout_prob", self.quantize_dropout_prob)
-        _check(
+        require_probability("dropout", self.dropout)
+        require_probability("quantize_dropout_prob", self.quantize_dropout_prob)
+        require(
             0.0 < self.ema_decay < 1.0,
             f"ema_decay must be in (0, 1) (MoMask uses 0.99), got {self.ema_decay}",
         )
-        _non_negative("sample_temperature", self.sample_temperature)
-        _non_negative("commit_weight", self.commit_weight)
-        _non_negative("pos_loss_weight", self.pos_loss_weight)
-        _check(
+        require_non_negative("sample_temperature", self.sample_temperature)
+        require_non_negative("commit_weight", self.commit_weight)
+        require_non_negative("pos_loss_weight", self.pos_loss_weight)
+        require(
             self.pos_loss_weight == 0.0 or self.feature_dim >= RIC.stop,
             f"pos_loss_weight > 0 needs the HumanML3D layout (ric at [{RIC.start}:{RIC.stop}]) but "
             f"feature_dim is {self.feature_dim}; set pos_loss_weight=0",
@@ -116,7 +116,7 @@ class TokenizerConfig(_Config):
 
 
 @dataclass(frozen=True)
-class TransformerConfig(_Config):
+class TransformerConfig(Config):
     """Masked (base-layer) transformer: a bidirectional post-LN encoder over layer-0 token ids."""
 
     num_codes: int = 512  # vocabulary K of real codes (the tokenizer's num_codes); MASK = K, PAD = K + 1
@@ -132,15 +132,15 @@ class TransformerConfig(_Config):
 
     def __post_init__(self) -> None:
         for name in ("num_codes", "code_dim", "latent_dim", "num_layers", "num_heads", "ff_size", "cond_dim"):
-            _positive_int(name, getattr(self, name))
-        _positive_int("max_tokens", self.max_tokens)
-        _check(
+            require_positive_int(name, getattr(self, name))
+        require_positive_int("max_tokens", self.max_tokens)
+        require(
             self.latent_dim % self.num_heads == 0,
             f"latent_dim={self.latent_dim} must be divisible by num_heads={self.num_heads}",
         )
-        _check(self.latent_dim % 2 == 0, f"latent_dim must be even (sinusoidal code), got {self.latent_dim}")
-        _probability("dropout", self.dropout)
-        _probability("cond_drop_prob", self.cond_drop_prob, allow_one=True)
+        require(self.latent_dim % 2 == 0, f"latent_dim must be even (sinusoidal code), got {self.latent_dim}")
+        require_probability("dropout", self.dropout)
+        require_probability("cond_drop_prob", self.cond_drop_prob, allow_one=True)
 
 
 @dataclass(frozen=True)
@@ -153,15 +153,15 @@ class ResidualTransformerConfig(TransformerConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _check(
+        require(
             isinstance(self.num_quantizers, int) and self.num_quantizers >= 2,
             f"num_quantizers must be >= 2 for a residual transformer, got {self.num_quantizers!r}",
         )
-        _check(isinstance(self.share_weight, bool), f"share_weight must be a bool, got {self.share_weight!r}")
+        require(isinstance(self.share_weight, bool), f"share_weight must be a bool, got {self.share_weight!r}")
 
 
 @dataclass(frozen=True)
-class ModelConfig(_Config):
+class ModelConfig(Config):
     """The three model configs of one MoMask stack, checked to agree with each other."""
 
     tokenizer: TokenizerConfig  # residual VQ-VAE
@@ -171,16 +171,16 @@ class ModelConfig(_Config):
     def __post_init__(self) -> None:
         tok = self.tokenizer
         for name, cfg in (("transformer", self.transformer), ("residual", self.residual)):
-            _check(
+            require(
                 cfg.num_codes == tok.num_codes,
                 f"{name}.num_codes={cfg.num_codes} must equal tokenizer.num_codes={tok.num_codes}",
             )
-        _check(
+        require(
             self.residual.num_quantizers == tok.num_quantizers,
             f"residual.num_quantizers={self.residual.num_quantizers} must equal "
             f"tokenizer.num_quantizers={tok.num_quantizers}",
         )
-        _check(
+        require(
             self.transformer.cond_dim == self.residual.cond_dim,
             f"transformer.cond_dim={self.transformer.cond_dim} and residual.cond_dim="
             f"{self.residual.cond_dim} must match (both read the same text vector)",

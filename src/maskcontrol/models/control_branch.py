@@ -20,7 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from maskcontrol.motion import skeleton as sk
-from maskcontrol.models.config import TokenizerConfig, TransformerConfig, _Config
+from maskcontrol.models.config import TokenizerConfig, TransformerConfig, Config
 from maskcontrol.models.tokenizer import Encoder
 from maskcontrol.models.transformer import MaskedTransformer
 
@@ -28,7 +28,7 @@ CHANNELS_PER_JOINT = 7  # target xyz, residual xyz, mask
 
 
 @dataclass(frozen=True)
-class ControlConfig(_Config):
+class ControlConfig(Config):
     """Architecture of the control branch (its transformer layers copy the base transformer's config)."""
 
     transformer: TransformerConfig  # the base transformer it attaches to
@@ -136,16 +136,16 @@ class ControlBranch(nn.Module):
 
 
 class ControlledTransformer(nn.Module):
-    """Base transformer + control branch behind the base's forward signature, for the one sampling loop.
+    """Base transformer + control branch behind the base's forward signature, for the one unmasking loop.
 
-    `set_signal` gives the control encoder input used by every following forward (both CFG passes).
+    `forward(..., control=encoding)` runs the base with the branch's per-layer offsets for the control encoding
+    (B, N, D) from `ControlBranch.encode` (computed once per signal, reused by both CFG passes).
     """
 
     def __init__(self, base: MaskedTransformer, branch: ControlBranch):
         super().__init__()
         self.base = base
         self.branch = branch
-        self.encoded: Tensor | None = None  # the control encoding of the current signal (B, N, D)
 
     @property
     def config(self) -> TransformerConfig:
@@ -163,15 +163,9 @@ class ControlledTransformer(nn.Module):
     def pad_id(self) -> int:
         return self.base.pad_id
 
-    def set_signal(self, signal: Tensor | None) -> None:
-        """Use `signal` (B, 4 N, 7 J) from now on; it is encoded here, once, not in every forward."""
-        self.encoded = None if signal is None else self.branch.encode(signal)  # (B, N, D)
-
-    def forward(self, ids: Tensor, cond: Tensor, lengths=None, *, force_uncond: bool = False) -> Tensor:
-        if self.encoded is None:
-            return self.base(ids, cond, lengths, force_uncond=force_uncond)
-        encoded = self.encoded
-        if ids.shape[0] != encoded.shape[0]:  # the doubled batch of classifier-free guidance: [cond; uncond]
-            encoded = encoded.repeat(ids.shape[0] // encoded.shape[0], 1, 1)
-        offsets = self.branch(self.base, ids, cond, lengths, force_uncond=force_uncond, encoded=encoded)
+    def forward(
+        self, ids: Tensor, cond: Tensor, lengths=None, *, control: Tensor, force_uncond: bool = False
+    ) -> Tensor:
+        """Logits (B, N, K) of the base steered by the control encoding `control` (B, N, D)."""
+        offsets = self.branch(self.base, ids, cond, lengths, force_uncond=force_uncond, encoded=control)
         return self.base(ids, cond, lengths, layer_offsets=offsets, force_uncond=force_uncond)

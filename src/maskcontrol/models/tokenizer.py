@@ -29,6 +29,7 @@ from einops import rearrange
 from torch import Tensor, nn
 
 from maskcontrol.models.config import TokenizerConfig
+from maskcontrol.models.gumbel import gumbel_noise
 from maskcontrol.motion.feature_layout import RIC
 
 
@@ -168,8 +169,7 @@ class EMAQuantizer(nn.Module):
         """Code ids (M,) of x (M, D): the nearest code, or Gumbel-argmax of -dist / temperature if > 0."""
         scores = -self.distances(x)
         if temperature > 0:
-            u = torch.rand_like(scores).clamp(1e-20, 1.0)
-            scores = scores / temperature - torch.log((-torch.log(u)).clamp(min=1e-20))  # + Gumbel noise
+            scores = scores / temperature + gumbel_noise(scores)
         return scores.argmax(-1)
 
     @torch.no_grad()

@@ -32,7 +32,7 @@ from torch import Tensor, nn
 from torch.utils.data import Dataset, default_collate
 
 from maskcontrol.models.checkpoint import load_training_state, save_component, save_training_state
-from maskcontrol.models.config import _Config
+from maskcontrol.models.config import Config
 from maskcontrol.errors import InputError
 
 logger = logging.getLogger(__name__)
@@ -46,7 +46,7 @@ def training_state_path(component_dir: Path) -> Path:
 
 
 @dataclass(frozen=True)
-class TrainConfig(_Config):
+class TrainConfig(Config):
     steps: int = 10_000  # optimisation steps in total (across resumes)
     batch_size: int = 64  # global batch (split across processes)
     lr: float = 2e-4  # peak learning rate (AdamW)
@@ -78,7 +78,7 @@ class TrainingTask(Protocol):
     """What `fit` needs from a stage."""
 
     module: nn.Module  # the trainable component (saved as the checkpoint)
-    config: _Config  # its architecture config (saved as config.json)
+    config: Config  # its architecture config (saved as config.json)
     dataset: Dataset
 
     def parameters(self) -> Iterator[nn.Parameter]: ...

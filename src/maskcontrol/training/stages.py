@@ -1,16 +1,12 @@
-"""The training stages as `TrainingTask`s for `training.fit`: tokenizer, transformer, residual, control.
+"""The training stages as `TrainingTask`s for `loop.fit`: tokenizer, transformer, residual, control.
 
-A model folder holds one subfolder per component plus the normaliser and the text-encoder choice:
-  model_dir/normalizer.npy        feature mean/std (the dataset's, with MoMask's x5 root/contact weighting)
-  model_dir/pipeline.json         {"text_encoder": "minilm" | "clip:/path", ...}
-  model_dir/tokenizer/ transformer/ residual/ control/ evaluator/    config.json + model.safetensors each
-  model_dir/training_state/<component>.pt                              optimizer/scheduler/step, for --resume
-Each stage reads the components trained before it from the same folder.
+Each stage adds its component to one model folder (the layout is `models.checkpoint`'s) and reads the components
+trained before it from the same folder. The losses are `training.losses`'.
 """
 
 from __future__ import annotations
 
-import json
+import dataclasses
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -20,49 +16,32 @@ from torch import Tensor, nn
 from torch.utils.data import default_collate
 
 from maskcontrol.motion import skeleton as sk
-from maskcontrol.models.checkpoint import load_component
-from maskcontrol.models.config import ResidualTransformerConfig, TokenizerConfig, TransformerConfig
+from maskcontrol.models.checkpoint import (
+    NORMALIZER_FILE,
+    load_component,
+    load_model_normalizer,
+    read_pipeline_info,
+    write_pipeline_info,
+)
+from maskcontrol.models.config import ResidualTransformerConfig, TokenizerConfig, TransformerConfig, preset
 from maskcontrol.models.control_branch import ControlBranch, ControlConfig, control_input
 from maskcontrol.data.control_masks import sample_training_mask
 from maskcontrol.data.dataset import MotionWindowDataset, TextMotionDataset, load_normalizer
 from maskcontrol.errors import InputError
 from maskcontrol.motion.features import Normalizer, features_to_joints
-from maskcontrol.files import atomic_write
 from maskcontrol.models.text_encoders import CachedTextEncoder, load_text_encoder
 from maskcontrol.models.tokenizer import MotionTokenizer
-from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer, lengths_to_valid, masked_lm_loss, prepare_masked_inputs, q_schedule
+from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
+from maskcontrol.padding import valid_mask
+from maskcontrol.training.losses import (
+    masked_lm_loss,
+    masked_transformer_loss,
+    prepare_masked_inputs,
+    residual_transformer_loss,
+)
 
-NORMALIZER_FILE = "normalizer.npy"
-PIPELINE_FILE = "pipeline.json"
 FEATURE_BIAS = 5.0  # MoMask: root and foot-contact features weigh 5x in the tokenizer's loss
 VALIDATION_SAMPLES = 128  # validation uses at most this many samples, for speed
-
-
-def read_pipeline_info(model_dir: Path) -> dict:
-    path = model_dir / PIPELINE_FILE
-    if not path.is_file():
-        raise InputError(f"{path} not found; train the tokenizer first (maskcontrol train tokenizer)")
-    try:
-        info = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as error:  # JSONDecodeError, UnicodeDecodeError, huge integers
-        raise InputError(f"{path} is not valid JSON: {' '.join(str(error).split())[:200]}") from None
-    except RecursionError:
-        raise InputError(f"{path} is nested too deeply") from None
-    if not isinstance(info, dict):
-        raise InputError(f"{path} must hold a JSON object")
-    return info
-
-
-def write_pipeline_info(model_dir: Path, info: dict) -> None:
-    model_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write(model_dir / PIPELINE_FILE, json.dumps(info, indent=2, sort_keys=True) + "\n")
-
-
-def load_model_normalizer(model_dir: Path) -> Normalizer:
-    path = model_dir / NORMALIZER_FILE
-    if not path.is_file():
-        raise InputError(f"{path} not found; train the tokenizer first (maskcontrol train tokenizer)")
-    return Normalizer.load(path)
 
 
 def _frozen(module: nn.Module) -> nn.Module:
@@ -107,7 +86,7 @@ class _TextStage:
         """Token ids (B, N, Q) of normalised features (B, T, 263) with -1 at pads, and token lengths (B,)."""
         tokens = lengths // sk.UNIT_LENGTH
         codes = self.tokenizer.encode(features)  # (B, N, Q)
-        valid = lengths_to_valid(tokens, codes.shape[1])
+        valid = valid_mask(tokens, codes.shape[1])
         return codes.masked_fill(~valid[..., None], -1), tokens
 
 
@@ -193,10 +172,8 @@ class TransformerStage(_TokenModelStage):
         device = next(self.module.parameters()).device
         features, lengths = batch["features"].to(device), batch["length"].to(device)
         codes, tokens = self.codes(features, lengths)
-        inputs = prepare_masked_inputs(self.module, codes[..., 0], tokens, generator=generator)
-        logits = module(inputs.input_ids, self.cond(batch["caption"], device), tokens)
-        return masked_lm_loss(logits, inputs.targets, is_masked=inputs.is_masked, valid=inputs.valid,
-                              loss_on=self.loss_on)
+        return masked_transformer_loss(self.module, codes[..., 0], self.cond(batch["caption"], device), tokens,
+                                       loss_on=self.loss_on, generator=generator, network=module)
 
 
 
@@ -216,11 +193,8 @@ class ResidualStage(_TokenModelStage):
         device = next(self.module.parameters()).device
         features, lengths = batch["features"].to(device), batch["length"].to(device)
         codes, tokens = self.codes(features, lengths)
-        q = q_schedule(codes.shape[0], self.module.num_quantizers, device=device, generator=generator)
-        logits = module(codes, q, self.cond(batch["caption"], device), tokens)
-        targets = codes[torch.arange(codes.shape[0], device=device), :, q]  # (B, N)
-        valid = lengths_to_valid(tokens, codes.shape[1])
-        return masked_lm_loss(logits, targets, is_masked=valid, valid=valid, loss_on="all")
+        return residual_transformer_loss(self.module, codes, self.cond(batch["caption"], device), tokens,
+                                         generator=generator, network=module)
 
 
 
@@ -336,8 +310,6 @@ def build_stage(
     loss_on: str = "masked",
 ):
     """The TrainingTask of one stage, with the preset's architecture (or the one already in model_dir)."""
-    from maskcontrol.models.config import preset
-
     data_dir, model_dir = Path(data_dir), Path(model_dir)
     text_dim = load_text_encoder(text_encoder).dim if stage == "tokenizer" else None
     if stage == "tokenizer":
@@ -350,24 +322,12 @@ def build_stage(
     # The transformers must match the tokenizer actually trained (its codes and layers).
     shared = {"num_codes": tokenizer_config.num_codes, "code_dim": tokenizer_config.code_dim}
     if stage == "transformer":
-        return TransformerStage(data_dir, model_dir, _replace(config.transformer, **shared), loss_on=loss_on)
+        return TransformerStage(data_dir, model_dir, dataclasses.replace(config.transformer, **shared), loss_on=loss_on)
     if stage == "residual":
-        residual = _replace(config.residual, **shared, num_quantizers=tokenizer_config.num_quantizers)
+        residual = dataclasses.replace(config.residual, **shared, num_quantizers=tokenizer_config.num_quantizers)
         return ResidualStage(data_dir, model_dir, residual)
     if stage == "control":
         transformer = load_component(MaskedTransformer, model_dir / "transformer").config
         return ControlStage(data_dir, model_dir, ControlConfig(transformer=transformer, joints=control_joints),
                             mode=control_mode, logits_weight=logits_weight, motion_weight=motion_weight)
-    if stage == "evaluator":
-        from maskcontrol.eval.evaluator import EvaluatorConfig, EvaluatorTask
-
-        sizes = {"tiny": EvaluatorConfig.tiny(), "small": EvaluatorConfig.small(),
-                 "paper": EvaluatorConfig.paper(word_dim=EvaluatorConfig().word_dim)}
-        return EvaluatorTask(data_dir, sizes[preset_name])
-    raise InputError(f"unknown stage {stage!r}")
-
-
-def _replace(config, **changes):
-    import dataclasses
-
-    return dataclasses.replace(config, **changes)
+    raise InputError(f"unknown stage {stage!r} (the evaluator's stage is maskcontrol.eval's)")
