@@ -5,8 +5,8 @@ from pathlib import Path
 import imageio.v3 as iio
 import numpy as np
 
+from maskcontrol.data.synth.writer import synthesize_clip
 from maskcontrol.motion.render import plot_top_view, render_animation
-from maskcontrol.data.synth.generator import synthesize_clip
 
 out = Path("docs/images")
 out.mkdir(parents=True, exist_ok=True)
@@ -20,4 +20,4 @@ for index in (1, 2, 5, 9):
     movie = iio.imread(video, index=None)
     frames.append(np.concatenate([movie[i] for i in np.linspace(0, len(movie) - 1, 4).astype(int)], axis=1))
 iio.imwrite(out / "synth_frames.png", np.concatenate(frames, axis=0))
-print("wrote", sorted(p.name for p in out.iterdir()))
+print("wrote", sorted(p.name for p in out.iterdir()))  # noqa: T201 (a script: this line is its report)

@@ -10,13 +10,16 @@ import pytest
 import torch
 
 from maskcontrol.data.synth import captions as cap
+from maskcontrol.data.synth import programs, rig, writer
+from maskcontrol.data.synth.compose import program_to_joints
+from maskcontrol.data.synth.programs import Action, Program, Segment, Style
+from maskcontrol.data.synth.stats import dataset_stats, format_stats
+from maskcontrol.errors import InputError
 from maskcontrol.motion import skeleton as sk
-from maskcontrol.data.synth import generator as synth
-from maskcontrol.motion.quality import foot_skating_ratio
-from maskcontrol.motion.features import features_to_joints
 from maskcontrol.motion.feature_layout import FEATURE_DIM
+from maskcontrol.motion.features import Normalizer, features_to_joints
 from maskcontrol.motion.kinematics import facing_forward
-from maskcontrol.data.synth.generator import Action, Program, Segment, Style
+from maskcontrol.motion.quality import foot_skating_ratio
 
 N_CLIPS = 8
 SEED = 11
@@ -25,7 +28,7 @@ SEED = 11
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("synth")
-    info = synth.synthesize_dataset(root, N_CLIPS, seed=SEED, workers=1)
+    info = writer.synthesize_dataset(root, N_CLIPS, seed=SEED, workers=1)
     return root, info
 
 
@@ -33,8 +36,8 @@ def _style(seed: int = 0) -> Style:
     return Style.sample(np.random.default_rng(seed))
 
 
-def _clip(*segments: Segment, seed: int = 0) -> synth.SynthClip:
-    return synth.synthesize_clip(seed, 0, Program(tuple(segments), _style(seed)))
+def _clip(*segments: Segment, seed: int = 0) -> writer.SynthClip:
+    return writer.synthesize_clip(seed, 0, Program(tuple(segments), _style(seed)))
 
 
 def _facing_yaw(joints: np.ndarray) -> float:
@@ -81,8 +84,6 @@ def test_mean_std_follow_the_train_split(dataset):
     train = (root / "train.txt").read_text().split()
     stacked = np.concatenate([np.load(root / "new_joint_vecs" / f"{name}.npy") for name in train])
     stacked = stacked.astype(np.float64)
-    from maskcontrol.motion.features import Normalizer
-
     expected = Normalizer.fit(stacked)
     np.testing.assert_allclose(np.load(root / "Mean.npy"), expected.mean, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(np.load(root / "Std.npy"), expected.std, rtol=1e-4, atol=1e-6)
@@ -108,7 +109,7 @@ def test_text_lines_are_humanml3d(dataset):
 def test_same_seed_gives_identical_files(tmp_path, dataset):
     root, _ = dataset
     again = tmp_path / "again"
-    synth.synthesize_dataset(again, N_CLIPS, seed=SEED, workers=2)
+    writer.synthesize_dataset(again, N_CLIPS, seed=SEED, workers=2)
     files = sorted(p.relative_to(root) for p in root.rglob("*") if p.is_file())
     assert files == sorted(p.relative_to(again) for p in again.rglob("*") if p.is_file())
     for path in files:
@@ -117,20 +118,20 @@ def test_same_seed_gives_identical_files(tmp_path, dataset):
 
 def test_dataset_stats(dataset):
     root, _ = dataset
-    stats = synth.dataset_stats(root)
+    stats = dataset_stats(root)
     assert stats["clips"] == N_CLIPS
     assert sum(stats["length_frames"]["histogram"].values()) == N_CLIPS
     assert stats["captions"]["vocabulary_words"] > 10
     assert stats["skating_ratio"]["all"]["max"] <= 0.02
-    text = synth.format_stats(stats)
+    text = format_stats(stats)
     assert "foot skating" in text and str(N_CLIPS) in text
 
 
 def test_bad_arguments():
-    with pytest.raises(synth.InputError):
-        synth.synthesize_dataset("unused", 0)
-    with pytest.raises(synth.InputError):
-        synth.dataset_stats("/nonexistent/folder")
+    with pytest.raises(InputError):
+        writer.synthesize_dataset("unused", 0)
+    with pytest.raises(InputError):
+        dataset_stats("/nonexistent/folder")
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -154,14 +155,14 @@ def test_locomotion_does_not_skate(segment):
 
 def test_random_clips_are_plausible():
     for index in range(6):
-        rng = synth.clip_rng(3, index)
-        program = synth.sample_program(rng)
-        assert synth.MIN_CLIP_FRAMES <= program.frames <= synth.MAX_CLIP_FRAMES
-        joints = synth.program_to_joints(program, rng)  # before canonical placement: floor at y = 0
+        rng = writer.clip_rng(3, index)
+        program = programs.sample_program(rng)
+        assert programs.MIN_CLIP_FRAMES <= program.frames <= programs.MAX_CLIP_FRAMES
+        joints = program_to_joints(program, rng)  # before canonical placement: floor at y = 0
         assert joints.shape == (program.frames, sk.NUM_JOINTS, 3)
         assert joints[..., 1].min() >= -0.01  # nothing through the floor
         feet = joints[:, list(sk.FEET), 1]
-        assert abs(feet.min() - synth.TOE_HEIGHT) < 0.01  # the lowest foot stands on the floor
+        assert abs(feet.min() - rig.TOE_HEIGHT) < 0.01  # the lowest foot stands on the floor
         lengths = sk.bone_lengths(joints)[:, 1:]
         np.testing.assert_allclose(lengths, np.broadcast_to(sk.BONE_LENGTHS[1:], lengths.shape), atol=2e-3)
         step = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max() * sk.FPS
@@ -204,7 +205,7 @@ def test_turn_in_place_direction(angle):
     still = Segment(Action("stand"), 20)
     clip = _clip(still, Segment(Action("turn_in_place", {"angle": angle}), 50), still)
     turned = _facing_yaw(clip.joints[-1])
-    assert abs(float(synth._wrap(turned - angle))) < 0.15  # + angle: counter-clockwise seen from above
+    assert abs(float(rig.wrap_angle(turned - angle))) < 0.15  # + angle: counter-clockwise seen from above
     pelvis = clip.joints[:, sk.PELVIS, [0, 2]]
     assert np.linalg.norm(pelvis - pelvis[0], axis=-1).max() < 0.3  # in place
     if abs(angle) < 2:
@@ -216,7 +217,7 @@ def test_turn_in_place_direction(angle):
 def test_turning_left_while_walking_faces_plus_x():
     walk = Segment(Action("walk", {"speed": 1.2}), 40)
     clip = _clip(walk, Segment(Action("walk_turn", {"angle": math.pi / 2, "speed": 1.0}), 50), walk)
-    assert abs(float(synth._wrap(_facing_yaw(clip.joints[-1]) - math.pi / 2))) < 0.2
+    assert abs(float(rig.wrap_angle(_facing_yaw(clip.joints[-1]) - math.pi / 2))) < 0.2
     displacement = clip.joints[-1, sk.PELVIS] - clip.joints[0, sk.PELVIS]
     assert displacement[0] > 1.0  # it went off toward +X, the left of its starting facing
 
@@ -224,8 +225,10 @@ def test_turning_left_while_walking_faces_plus_x():
 @pytest.mark.parametrize("hand", ["left", "right"])
 def test_waving_hand(hand):
     clip = _clip(Segment(Action("wave", {"hand": hand}), 80))
-    travel = {arm: np.linalg.norm(np.diff(clip.joints[:, wrist], axis=0), axis=-1).sum()
-              for arm, wrist in (("left", sk.LEFT_WRIST), ("right", sk.RIGHT_WRIST))}
+    travel = {
+        arm: np.linalg.norm(np.diff(clip.joints[:, wrist], axis=0), axis=-1).sum()
+        for arm, wrist in (("left", sk.LEFT_WRIST), ("right", sk.RIGHT_WRIST))
+    }
     other = "right" if hand == "left" else "left"
     assert travel[hand] > 5 * travel[other]
     top = clip.joints[:, (sk.LEFT_WRIST if hand == "left" else sk.RIGHT_WRIST), 1].max()
@@ -263,13 +266,27 @@ def test_jump_leaves_the_ground():
 def test_caption_tokens_follow_humanml3d():
     line = cap.build_line([("a man", "base"), ("<kick> something with {poss} left leg", "3sg")], "his")
     assert line.text == "a man kicks something with his left leg"
-    assert line.tokens == ("a/DET", "man/NOUN", "kick/VERB", "something/PRON", "with/ADP", "his/DET",
-                           "left/ADJ",
-                           "leg/NOUN")
+    assert line.tokens == (
+        "a/DET",
+        "man/NOUN",
+        "kick/VERB",
+        "something/PRON",
+        "with/ADP",
+        "his/DET",
+        "left/ADJ",
+        "leg/NOUN",
+    )
     turn = cap.build_line([("someone", "base"), ("<turn> left and <walk> to the right", "3sg")], "their")
-    assert turn.tokens == ("someone/PRON", "turn/VERB", "left/ADV", "and/CCONJ", "walk/VERB", "to/ADP",
-                           "the/DET",
-                           "right/NOUN")
+    assert turn.tokens == (
+        "someone/PRON",
+        "turn/VERB",
+        "left/ADV",
+        "and/CCONJ",
+        "walk/VERB",
+        "to/ADP",
+        "the/DET",
+        "right/NOUN",
+    )
     assert cap.third_person("punch") == "punches" and cap.third_person("hurry") == "hurries"
     assert cap.gerund("jog") == "jogging" and cap.gerund("wave") == "waving"
     assert line.line().endswith("#0.0#0.0")
@@ -278,8 +295,8 @@ def test_caption_tokens_follow_humanml3d():
 def test_every_sampled_caption_is_tagged():
     words: set[str] = set()
     for index in range(150):
-        rng = synth.clip_rng(5, index)
-        program = synth.sample_program(rng)
+        rng = writer.clip_rng(5, index)
+        program = programs.sample_program(rng)
         for line in cap.describe(program, rng):  # raises KeyError for a word outside the lexicon
             assert len(line.tokens) >= 2
             words.update(token.split("/")[0] for token in line.tokens)
@@ -287,8 +304,8 @@ def test_every_sampled_caption_is_tagged():
 
 
 def test_clip_generation_is_deterministic_and_independent():
-    a = synth.synthesize_clip(4, 17)
-    b = synth.synthesize_clip(4, 17)
-    c = synth.synthesize_clip(4, 18)
+    a = writer.synthesize_clip(4, 17)
+    b = writer.synthesize_clip(4, 17)
+    c = writer.synthesize_clip(4, 18)
     assert np.array_equal(a.features, b.features) and a.text() == b.text()
     assert a.features.shape != c.features.shape or not np.array_equal(a.features, c.features)

@@ -151,14 +151,14 @@ def cmd_edit(args: argparse.Namespace) -> None:
 
 
 def cmd_data_synth(args: argparse.Namespace) -> None:
-    from maskcontrol.data.synth.generator import synthesize_dataset
+    from maskcontrol.data.synth.writer import synthesize_dataset
 
     synthesize_dataset(Path(args.out), n=args.n, seed=args.seed, workers=args.workers)
     _out(f"wrote {args.n} clips to {args.out}")
 
 
 def cmd_data_stats(args: argparse.Namespace) -> None:
-    from maskcontrol.data.synth.generator import dataset_stats, format_stats
+    from maskcontrol.data.synth.stats import dataset_stats, format_stats
 
     _out(format_stats(dataset_stats(Path(args.dir))))
 

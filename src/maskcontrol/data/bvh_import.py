@@ -18,7 +18,7 @@ from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.bvh import read_bvh
 from maskcontrol.errors import InputError
 from maskcontrol.motion.features import Normalizer, features_to_joints, joints_to_features
-from maskcontrol.data.synth.generator import split_names
+from maskcontrol.data.synth.writer import split_names
 
 MAX_CLIP_FRAMES = 199  # HumanML3D keeps clips shorter than 200 frames; longer ones are cut into pieces
 

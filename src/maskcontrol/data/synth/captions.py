@@ -14,14 +14,11 @@ import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from maskcontrol.data.synth.programs import Action, Program, Segment
 from maskcontrol.motion import skeleton as sk
-
-if TYPE_CHECKING:
-    from maskcontrol.data.synth.generator import Action, Program, Segment
 
 # ------------------------------------------------------------------------------------------------------------
 # Lexicon and tagger
@@ -55,16 +52,20 @@ _add(
     "clockwise counterclockwise also high low quickly fully upward around briefly steadily deeply wide",
 )
 _add("ADJ", "slow quick brisk full small little few several short long opposite original deep single")
-_add("ADP",
-     "in on with to at of from into over before after along across toward towards above behind for like")
+_add(
+    "ADP", "in on with to at of from into over before after along across toward towards above behind for like"
+)
 _add("CCONJ", "and or but")
 _add("SCONJ", "while as")
 _add("AUX", "is are")
 _add("NUM", "one two three four five six seven eight nine ninety")
 _add("PART", "not")
 # Verbs that appear in fixed forms inside templates (not inflected with the subject).
-_add("VERB", "bends:bend weaving:weave alternating:alternate throwing:throw sitting:sit standing:stand "
-             "crossed:cross extended:extend pick:pick curving:curve walking:walk raised:raise face:face")
+_add(
+    "VERB",
+    "bends:bend weaving:weave alternating:alternate throwing:throw sitting:sit standing:stand "
+    "crossed:cross extended:extend pick:pick curving:curve walking:walk raised:raise face:face",
+)
 _add("NOUN", "crouch stretch")
 _add("ADJ", "idle same")
 _add("DET", "some")
@@ -81,11 +82,40 @@ _add("NOUN", "drink")
 _add("ADP", "toward")
 
 # Nouns that make a preceding 'left' / 'right' an adjective.
-_SIDE_NOUNS = {"hand", "hands", "arm", "arms", "leg", "legs", "foot", "feet", "side", "fist", "punch", "turn",
-               "shoulder"}
+_SIDE_NOUNS = {
+    "hand",
+    "hands",
+    "arm",
+    "arms",
+    "leg",
+    "legs",
+    "foot",
+    "feet",
+    "side",
+    "fist",
+    "punch",
+    "turn",
+    "shoulder",
+}
 _PARTICLES = {"up", "down", "out", "over"}
-_DOUBLED = {"run", "jog", "hop", "step", "sit", "stop", "clap", "squat", "spin", "get", "put", "sidestep",
-            "zigzag", "skip", "drop", "swim"}
+_DOUBLED = {
+    "run",
+    "jog",
+    "hop",
+    "step",
+    "sit",
+    "stop",
+    "clap",
+    "squat",
+    "spin",
+    "get",
+    "put",
+    "sidestep",
+    "zigzag",
+    "skip",
+    "drop",
+    "swim",
+}
 
 
 def third_person(verb: str) -> str:
@@ -169,16 +199,25 @@ class Subject:
 
 
 SUBJECTS = (
-    Subject("a person", "their"), Subject("a person", "his"), Subject("a person", "the"),
-    Subject("a man", "his"), Subject("the man", "his"), Subject("a woman", "her"), Subject("the woman",
-                                                                                           "her"),
-    Subject("someone", "their"), Subject("someone", "his"), Subject("the person", "their"),
-    Subject("a human", "the"), Subject("a figure", "its"), Subject("the figure", "its"),
+    Subject("a person", "their"),
+    Subject("a person", "his"),
+    Subject("a person", "the"),
+    Subject("a man", "his"),
+    Subject("the man", "his"),
+    Subject("a woman", "her"),
+    Subject("the woman", "her"),
+    Subject("someone", "their"),
+    Subject("someone", "his"),
+    Subject("the person", "their"),
+    Subject("a human", "the"),
+    Subject("a figure", "its"),
+    Subject("the figure", "its"),
 )
 
 
 def inflect(template: str, form: str, possessive: str) -> str:
     """Fill a template: `form` is "3sg", "ing" or "base"; `{poss}` becomes the possessive."""
+
     def verb(match: re.Match[str]) -> str:
         lemma = match.group(1)
         return {"3sg": third_person, "ing": gerund, "base": str}[form](lemma)
@@ -221,8 +260,14 @@ def _time(seconds: float) -> str:
     return text + "0" if text.endswith(".") else text
 
 
-def build_line(parts: Sequence[tuple[str, str]], possessive: str, start: float = 0.0, end: float = 0.0,
-               capitalise: bool = False, period: bool = False) -> CaptionLine:
+def build_line(
+    parts: Sequence[tuple[str, str]],
+    possessive: str,
+    start: float = 0.0,
+    end: float = 0.0,
+    capitalise: bool = False,
+    period: bool = False,
+) -> CaptionLine:
     """A caption from (template, form) parts joined by spaces; tokens from the tagger."""
     words: list[str] = []
     lemmas: list[str | None] = []
@@ -261,32 +306,57 @@ def _turn_phrases(angle: float, in_place: bool) -> list[str]:
     degrees = abs(math.degrees(angle))
     place = [" in place", " on the spot", ""] if in_place else [""]
     if degrees < 65:
-        core = [f"<turn> slightly to the {direction}", f"<turn> a little to the {direction}",
-                f"<turn> slightly {direction}"]
+        core = [
+            f"<turn> slightly to the {direction}",
+            f"<turn> a little to the {direction}",
+            f"<turn> slightly {direction}",
+        ]
     elif degrees < 125:
-        core = [f"<turn> {direction}", f"<turn> to the {direction}", f"<make> a {direction} turn",
-                f"<turn> to {{poss}} {direction}"]
+        core = [
+            f"<turn> {direction}",
+            f"<turn> to the {direction}",
+            f"<make> a {direction} turn",
+            f"<turn> to {{poss}} {direction}",
+        ]
         if 80 <= degrees <= 100:
             core.append(f"<turn> ninety degrees to the {direction}")
     elif degrees < 225:
-        core = ["<turn> around", f"<turn> around to the {direction}", "<turn> to face the opposite direction",
-                "<turn> back the other way"]
+        core = [
+            "<turn> around",
+            f"<turn> around to the {direction}",
+            "<turn> to face the opposite direction",
+            "<turn> back the other way",
+        ]
     elif degrees < 300:
         core = [f"<turn> {direction} almost all the way around", f"<turn> a long way to the {direction}"]
     else:
-        core = ["<spin> around in a full circle", f"<turn> all the way around to the {direction}",
-                f"<make> a full turn to the {direction}", "<spin> around once"]
+        core = [
+            "<spin> around in a full circle",
+            f"<turn> all the way around to the {direction}",
+            f"<make> a full turn to the {direction}",
+            "<spin> around once",
+        ]
     return [c + p for c in core for p in place[:2]] if in_place else core
 
 
 def _walk_verbs(speed: float) -> list[tuple[str, str]]:
     """(verb, manner) pairs for a walk at this speed."""
     if speed < 1.0:
-        return [("<walk>", "slowly"), ("<stroll>", ""), ("<walk>", "at a slow pace"), ("<amble>", ""),
-                ("<walk>", "leisurely")]
+        return [
+            ("<walk>", "slowly"),
+            ("<stroll>", ""),
+            ("<walk>", "at a slow pace"),
+            ("<amble>", ""),
+            ("<walk>", "leisurely"),
+        ]
     if speed > 1.45:
-        return [("<walk>", "quickly"), ("<walk>", "briskly"), ("<walk>", "at a fast pace"), ("<hurry>", ""),
-                ("<walk>", "fast")]
+        return [
+            ("<walk>", "quickly"),
+            ("<walk>", "briskly"),
+            ("<walk>", "at a fast pace"),
+            ("<hurry>", ""),
+            ("<walk>", "fast"),
+        ]
     return [("<walk>", ""), ("<walk>", ""), ("<walk>", ""), ("<move>", "")]
 
 
@@ -297,12 +367,20 @@ def _path_phrases(verbs: list[tuple[str, str]], action: Action) -> list[str]:
     direction = "left" if angle > 0 else "right"
     clock = "counterclockwise" if angle > 0 else "clockwise"
     if path == "curve":
-        routes = [f"in a curve to the {direction}", f"forward while curving to the {direction}",
-                  f"along a path that bends to the {direction}", f"and <curve> to the {direction}"]
+        routes = [
+            f"in a curve to the {direction}",
+            f"forward while curving to the {direction}",
+            f"along a path that bends to the {direction}",
+            f"and <curve> to the {direction}",
+        ]
     elif path == "circle":
-        routes = ["in a circle", "around in a circle", f"in a {clock} circle",
-                  f"in a circle to the {direction}",
-                  "in a full circle"]
+        routes = [
+            "in a circle",
+            "around in a circle",
+            f"in a {clock} circle",
+            f"in a circle to the {direction}",
+            "in a full circle",
+        ]
     elif path == "zigzag":
         routes = ["in a zigzag", "forward in a zigzag pattern", "forward, weaving left and right"]
     else:
@@ -313,8 +391,11 @@ def _path_phrases(verbs: list[tuple[str, str]], action: Action) -> list[str]:
             if not manner:
                 out.append(f"{verb} {route}")
             elif " " in manner or route.startswith("and") or "," in route:
-                out.append(f"{verb} {manner} {route}" if route.startswith("and") or "," in route
-                           else f"{verb} {route} {manner}")
+                out.append(
+                    f"{verb} {manner} {route}"
+                    if route.startswith("and") or "," in route
+                    else f"{verb} {route} {manner}"
+                )
             else:
                 out += [f"{verb} {manner} {route}", f"{verb} {route} {manner}"]
     if path == "zigzag":
@@ -329,9 +410,9 @@ def action_phrases(action: Action) -> list[str]:
     if kind == "walk":
         return _path_phrases(_walk_verbs(float(action.get("speed", 1.2))), action)
     if kind == "jog":
-        return _path_phrases([("<jog>", ""), ("<jog>", ""), ("<run>", "slowly"), ("<run>",
-                                                                                  "at a light pace")],
-                             action)
+        return _path_phrases(
+            [("<jog>", ""), ("<jog>", ""), ("<run>", "slowly"), ("<run>", "at a light pace")], action
+        )
     if kind == "run":
         verbs = [("<run>", ""), ("<run>", "fast"), ("<run>", "quickly")]
         if action.get("speed", 4) > 4.2:
@@ -339,13 +420,24 @@ def action_phrases(action: Action) -> list[str]:
         return _path_phrases(verbs, action)
     if kind == "walk_backward":
         slow = float(action.get("speed", 0.7)) < 0.6
-        return ["<walk> backward", "<walk> backwards", "<step> backward", "<move> backwards",
-                "<take> a few steps back", "<walk> back"] + (["<walk> slowly backwards", "<step> back slowly"]
-                                                              if slow else [])
+        return [
+            "<walk> backward",
+            "<walk> backwards",
+            "<step> backward",
+            "<move> backwards",
+            "<take> a few steps back",
+            "<walk> back",
+        ] + (["<walk> slowly backwards", "<step> back slowly"] if slow else [])
     if kind == "sidestep":
         d = _side(action.get("side", 1.0))
-        return [f"<sidestep> to the {d}", f"<step> sideways to the {d}", f"<shuffle> to the {d}",
-                f"<move> sideways to the {d}", f"<take> side steps to the {d}", f"<step> to the {d}"]
+        return [
+            f"<sidestep> to the {d}",
+            f"<step> sideways to the {d}",
+            f"<shuffle> to the {d}",
+            f"<move> sideways to the {d}",
+            f"<take> side steps to the {d}",
+            f"<step> to the {d}",
+        ]
     if kind == "turn_in_place":
         return _turn_phrases(float(action.get("angle", 0.0)), True)
     if kind == "walk_turn":
@@ -356,55 +448,103 @@ def action_phrases(action: Action) -> list[str]:
         if pose == "look":
             first = _side(action.get("first_side", 1.0))
             other = "right" if first == "left" else "left"
-            return ["<look> around", f"<look> to the {first} and then to the {other}",
-                    "<stand> and <look> around",
-                    f"<turn> {'{poss}'} head to the {first} and {other}"]
+            return [
+                "<look> around",
+                f"<look> to the {first} and then to the {other}",
+                "<stand> and <look> around",
+                f"<turn> {'{poss}'} head to the {first} and {other}",
+            ]
         if pose == "hips":
-            return ["<stand> with {poss} hands on {poss} hips", "<put> {poss} hands on {poss} hips",
-                    "<rest> {poss} hands on {poss} hips"]
+            return [
+                "<stand> with {poss} hands on {poss} hips",
+                "<put> {poss} hands on {poss} hips",
+                "<rest> {poss} hands on {poss} hips",
+            ]
         if pose == "crossed":
             return ["<cross> {poss} arms", "<stand> with {poss} arms crossed", "<fold> {poss} arms"]
-        return ["<stand> still", "<stand> in place", "<stand> idle", "<stay> still", "<stand> there",
-                "<stand> and <wait>", "<shift> {poss} weight while standing"]
+        return [
+            "<stand> still",
+            "<stand> in place",
+            "<stand> idle",
+            "<stay> still",
+            "<stand> there",
+            "<stand> and <wait>",
+            "<shift> {poss} weight while standing",
+        ]
     if kind == "squat":
         n = _times_phrase(count)
-        base = ["<squat> down", "<squat>", "<do> a squat",
-                "<squat> down and <stand> back up"] if count == 1 else [
-            f"<squat> {n}", f"<do> {_NUMBERS[count]} squats", f"<squat> down and up {n}", "<do> some squats"]
+        base = (
+            ["<squat> down", "<squat>", "<do> a squat", "<squat> down and <stand> back up"]
+            if count == 1
+            else [
+                f"<squat> {n}",
+                f"<do> {_NUMBERS[count]} squats",
+                f"<squat> down and up {n}",
+                "<do> some squats",
+            ]
+        )
         if action.get("arms") == "forward":
             base += [b + " with {poss} arms extended" for b in base[:2]]
         return base
     if kind == "crouch":
         if action.get("stay_down", False):
-            return ["<crouch> down", "<crouch> low", "<get> into a crouch",
-                    "<squat> down low and <stay> there"]
-        return ["<crouch> down and then <stand> back up", "<crouch> and <rise> again",
-                "<squat> down low and <get> back up", "<crouch> down for a moment"]
+            return [
+                "<crouch> down",
+                "<crouch> low",
+                "<get> into a crouch",
+                "<squat> down low and <stay> there",
+            ]
+        return [
+            "<crouch> down and then <stand> back up",
+            "<crouch> and <rise> again",
+            "<squat> down low and <get> back up",
+            "<crouch> down for a moment",
+        ]
     if kind == "sit":
         mode = action.get("mode", "down_up")
         if mode == "down":
             return ["<sit> down", "<sit> down on a chair", "<take> a seat", "<sit> down on something"]
         if mode == "up":
             return ["<stand> up", "<get> up from a chair", "<rise> from a seat", "<stand> up from sitting"]
-        return ["<sit> down and then <stand> back up", "<sit> on a chair and <get> up again",
-                "<sit> down for a moment before standing up", "<take> a seat and then <stand> up"]
+        return [
+            "<sit> down and then <stand> back up",
+            "<sit> on a chair and <get> up again",
+            "<sit> down for a moment before standing up",
+            "<take> a seat and then <stand> up",
+        ]
     if kind == "bend":
         if action.get("variant") == "pick_up":
-            return ["<pick> something up from the ground", "<bend> down to pick something up",
-                    "<reach> down to the floor", "<bend> down and <pick> up an object",
-                    "<pick> up something from the floor"]
-        return ["<bend> over", "<bend> forward", "<bend> down", "<bend> at the waist",
-                "<lean> forward deeply",
-                "<bend> over and then <straighten> up"]
+            return [
+                "<pick> something up from the ground",
+                "<bend> down to pick something up",
+                "<reach> down to the floor",
+                "<bend> down and <pick> up an object",
+                "<pick> up something from the floor",
+            ]
+        return [
+            "<bend> over",
+            "<bend> forward",
+            "<bend> down",
+            "<bend> at the waist",
+            "<lean> forward deeply",
+            "<bend> over and then <straighten> up",
+        ]
     if kind == "kick":
         d = _side(action.get("side", "left"))
         n = _times_phrase(count)
-        out = [f"<kick> with {{poss}} {d} leg", f"<kick> forward with the {d} foot",
-               f"<do> a front kick with {{poss}} {d} leg", f"<kick> {{poss}} {d} leg out",
-               f"<kick> something with {{poss}} {d} foot"]
+        out = [
+            f"<kick> with {{poss}} {d} leg",
+            f"<kick> forward with the {d} foot",
+            f"<do> a front kick with {{poss}} {d} leg",
+            f"<kick> {{poss}} {d} leg out",
+            f"<kick> something with {{poss}} {d} foot",
+        ]
         if count > 1:
-            out = [f"<kick> {n} with {{poss}} {d} leg", f"<kick> {n} with the {d} foot",
-                   f"<do> {_NUMBERS[count]} kicks with the {d} leg"]
+            out = [
+                f"<kick> {n} with {{poss}} {d} leg",
+                f"<kick> {n} with the {d} foot",
+                f"<do> {_NUMBERS[count]} kicks with the {d} leg",
+            ]
         return out
     if kind == "jump":
         distance = float(action.get("distance", 0.0))
@@ -413,115 +553,233 @@ def action_phrases(action: Action) -> list[str]:
         if abs(angle) > 1.0:
             d = "left" if angle > 0 else "right"
             if abs(angle) > 2.4:
-                return ["<jump> and <turn> around in the air", "<jump> up and <turn> around",
-                        "<do> a half turn in the air", f"<jump> and <spin> around to the {d}"]
-            return [f"<jump> and <turn> to the {d} in the air", f"<jump> up and <turn> {d}",
-                    f"<jump> while turning to the {d}"]
+                return [
+                    "<jump> and <turn> around in the air",
+                    "<jump> up and <turn> around",
+                    "<do> a half turn in the air",
+                    f"<jump> and <spin> around to the {d}",
+                ]
+            return [
+                f"<jump> and <turn> to the {d} in the air",
+                f"<jump> up and <turn> {d}",
+                f"<jump> while turning to the {d}",
+            ]
         if distance > 0.15:
             out = ["<jump> forward", "<leap> forward", "<hop> forward with both feet", "<jump> ahead"]
-            return out if count == 1 else [f"<jump> forward {n}", f"<do> {_NUMBERS[count]} jumps forward",
-                                           "<jump> forward repeatedly", f"<leap> forward {n}"]
+            return (
+                out
+                if count == 1
+                else [
+                    f"<jump> forward {n}",
+                    f"<do> {_NUMBERS[count]} jumps forward",
+                    "<jump> forward repeatedly",
+                    f"<leap> forward {n}",
+                ]
+            )
         out = ["<jump> in place", "<jump> up", "<jump> straight up", "<do> a jump"]
-        return out if count == 1 else ["<jump> up and down", f"<jump> {n}", f"<jump> in place {n}",
-                                       f"<do> {_NUMBERS[count]} jumps", "<jump> up and down repeatedly"]
+        return (
+            out
+            if count == 1
+            else [
+                "<jump> up and down",
+                f"<jump> {n}",
+                f"<jump> in place {n}",
+                f"<do> {_NUMBERS[count]} jumps",
+                "<jump> up and down repeatedly",
+            ]
+        )
     if kind == "hop":
         d = _side(action.get("side", "left"))
         forward = float(action.get("distance", 0.0)) > 0.08
         where = " forward" if forward else ""
-        return [f"<hop>{where} on {{poss}} {d} leg", f"<hop>{where} on one foot",
-                f"<jump>{where} on the {d} leg",
-                f"<hop> {_times_phrase(count)} on the {d} foot", f"<stand> on the {d} leg and <hop>{where}",
-                f"<hop>{where} on one leg"]
+        return [
+            f"<hop>{where} on {{poss}} {d} leg",
+            f"<hop>{where} on one foot",
+            f"<jump>{where} on the {d} leg",
+            f"<hop> {_times_phrase(count)} on the {d} foot",
+            f"<stand> on the {d} leg and <hop>{where}",
+            f"<hop>{where} on one leg",
+        ]
     return _arm_phrases(action)
 
 
 def _arm_phrases(action: Action) -> list[str]:
-    kind = action.kind
+    """Phrase templates of an arm action, its hand and repetition words filled in (`{poss}` stays)."""
     hand = action.get("hand", "right")
-    both = hand == "both"
     count = int(action.get("count", 1))
-    variant = action.get("variant", "")
+    templates = _arm_templates(action.kind, hand, count, action.get("variant", ""))
+    words = {"hand": hand, "n": _times_phrase(count), "number": _NUMBERS.get(count, "several")}
+    return [template.format(poss="{poss}", **words) for template in templates]
+
+
+def _arm_templates(kind: str, hand: str, count: int, variant: str) -> list[str]:
+    """Templates of an arm action with `{hand}` (left / right), `{n}` ("twice", "three times", ...) and
+    `{number}` ("two", "three", ...) slots besides `{poss}`."""
+    both = hand == "both"
     if kind == "wave":
         if both:
-            return ["<wave> with both hands", "<wave> both arms", "<wave> both hands in the air",
-                    "<wave> with both arms above {poss} head"]
+            return [
+                "<wave> with both hands",
+                "<wave> both arms",
+                "<wave> both hands in the air",
+                "<wave> with both arms above {poss} head",
+            ]
         if variant == "high":
-            return [f"<wave> {{poss}} {hand} arm above {{poss}} head", f"<wave> high with the {hand} hand",
-                    f"<wave> with {{poss}} {hand} hand raised high"]
-        return [f"<wave> with {{poss}} {hand} hand", f"<wave> {{poss}} {hand} hand",
-                f"<wave> hello with the {hand} hand",
-                f"<raise> {{poss}} {hand} hand and <wave>", f"<wave> the {hand} hand",
-                f"<wave> {{poss}} {hand} arm"]
+            return [
+                "<wave> {poss} {hand} arm above {poss} head",
+                "<wave> high with the {hand} hand",
+                "<wave> with {poss} {hand} hand raised high",
+            ]
+        return [
+            "<wave> with {poss} {hand} hand",
+            "<wave> {poss} {hand} hand",
+            "<wave> hello with the {hand} hand",
+            "<raise> {poss} {hand} hand and <wave>",
+            "<wave> the {hand} hand",
+            "<wave> {poss} {hand} arm",
+        ]
     if kind == "raise":
         if variant == "forward":
             if both:
-                return ["<raise> both arms in front of {poss} body", "<hold> {poss} arms out in front",
-                        "<raise> both arms forward", "<lift> both arms to the front"]
-            return [f"<raise> {{poss}} {hand} arm in front", f"<hold> {{poss}} {hand} arm out in front",
-                    f"<stretch> {{poss}} {hand} arm forward", f"<raise> the {hand} arm forward"]
+                return [
+                    "<raise> both arms in front of {poss} body",
+                    "<hold> {poss} arms out in front",
+                    "<raise> both arms forward",
+                    "<lift> both arms to the front",
+                ]
+            return [
+                "<raise> {poss} {hand} arm in front",
+                "<hold> {poss} {hand} arm out in front",
+                "<stretch> {poss} {hand} arm forward",
+                "<raise> the {hand} arm forward",
+            ]
         if variant == "side":
             if both:
-                return ["<hold> {poss} arms out to the sides", "<raise> both arms out to the sides",
-                        "<lift> both arms sideways", "<spread> {poss} arms out"]
-            return [f"<raise> {{poss}} {hand} arm out to the side", f"<lift> the {hand} arm sideways",
-                    f"<hold> {{poss}} {hand} arm out to the side"]
+                return [
+                    "<hold> {poss} arms out to the sides",
+                    "<raise> both arms out to the sides",
+                    "<lift> both arms sideways",
+                    "<spread> {poss} arms out",
+                ]
+            return [
+                "<raise> {poss} {hand} arm out to the side",
+                "<lift> the {hand} arm sideways",
+                "<hold> {poss} {hand} arm out to the side",
+            ]
         if both:
-            return ["<raise> both arms", "<raise> both hands above {poss} head", "<put> both arms up",
-                    "<lift> {poss} arms in the air", "<raise> both arms up high"]
-        return [f"<raise> {{poss}} {hand} arm", f"<raise> {{poss}} {hand} hand up",
-                f"<lift> {{poss}} {hand} arm above {{poss}} head",
-                f"<put> {{poss}} {hand} hand up", f"<raise> the {hand} hand in the air"]
+            return [
+                "<raise> both arms",
+                "<raise> both hands above {poss} head",
+                "<put> both arms up",
+                "<lift> {poss} arms in the air",
+                "<raise> both arms up high",
+            ]
+        return [
+            "<raise> {poss} {hand} arm",
+            "<raise> {poss} {hand} hand up",
+            "<lift> {poss} {hand} arm above {poss} head",
+            "<put> {poss} {hand} hand up",
+            "<raise> the {hand} hand in the air",
+        ]
     if kind == "clap":
-        n = _times_phrase(count)
         if variant == "above":
-            return ["<clap> above {poss} head", "<clap> {poss} hands over {poss} head",
-                    f"<clap> {n} above {{poss}} head"]
-        return ["<clap>", "<clap> {poss} hands", f"<clap> {n}", f"<clap> {{poss}} hands {n}",
-                "<clap> repeatedly",
-                "<clap> {poss} hands together"]
+            return [
+                "<clap> above {poss} head",
+                "<clap> {poss} hands over {poss} head",
+                "<clap> {n} above {poss} head",
+            ]
+        return [
+            "<clap>",
+            "<clap> {poss} hands",
+            "<clap> {n}",
+            "<clap> {poss} hands {n}",
+            "<clap> repeatedly",
+            "<clap> {poss} hands together",
+        ]
     if kind == "punch":
-        n = _times_phrase(count)
         if both:
-            return ["<punch> with both hands", "<throw> punches", "<box>", "<punch> the air",
-                    "<throw> several punches", "<punch> forward alternating hands", "<punch> with both fists"]
+            return [
+                "<punch> with both hands",
+                "<throw> punches",
+                "<box>",
+                "<punch> the air",
+                "<throw> several punches",
+                "<punch> forward alternating hands",
+                "<punch> with both fists",
+            ]
         if count == 1:
-            return [f"<punch> with {{poss}} {hand} hand", f"<throw> a {hand} punch",
-                    f"<punch> forward with the {hand} fist", f"<punch> with the {hand} arm"]
-        return [f"<punch> {n} with {{poss}} {hand} hand",
-                f"<throw> {_NUMBERS.get(count, 'several')} {hand} punches",
-                f"<punch> forward with the {hand} fist {n}", f"<punch> repeatedly with the {hand} hand"]
+            return [
+                "<punch> with {poss} {hand} hand",
+                "<throw> a {hand} punch",
+                "<punch> forward with the {hand} fist",
+                "<punch> with the {hand} arm",
+            ]
+        return [
+            "<punch> {n} with {poss} {hand} hand",
+            "<throw> {number} {hand} punches",
+            "<punch> forward with the {hand} fist {n}",
+            "<punch> repeatedly with the {hand} hand",
+        ]
     if kind == "reach":
         if variant == "up":
-            return [f"<reach> up with {{poss}} {hand} hand",
-                    f"<reach> for something above with the {hand} hand",
-                    f"<stretch> {{poss}} {hand} arm up", f"<reach> upward with the {hand} arm"]
+            return [
+                "<reach> up with {poss} {hand} hand",
+                "<reach> for something above with the {hand} hand",
+                "<stretch> {poss} {hand} arm up",
+                "<reach> upward with the {hand} arm",
+            ]
         if variant == "side":
-            return [f"<reach> out to the {hand} with {{poss}} {hand} hand", f"<reach> to the {hand} side",
-                    f"<stretch> {{poss}} {hand} arm out to the side"]
+            return [
+                "<reach> out to the {hand} with {poss} {hand} hand",
+                "<reach> to the {hand} side",
+                "<stretch> {poss} {hand} arm out to the side",
+            ]
         if variant == "down":
-            return [f"<reach> down with {{poss}} {hand} hand",
-                    f"<bend> down and <reach> with the {hand} hand",
-                    f"<reach> toward the ground with {{poss}} {hand} hand"]
-        return [f"<reach> forward with {{poss}} {hand} hand", f"<reach> out with the {hand} arm",
-                f"<extend> {{poss}} {hand} arm forward",
-                f"<reach> for something in front with the {hand} hand"]
+            return [
+                "<reach> down with {poss} {hand} hand",
+                "<bend> down and <reach> with the {hand} hand",
+                "<reach> toward the ground with {poss} {hand} hand",
+            ]
+        return [
+            "<reach> forward with {poss} {hand} hand",
+            "<reach> out with the {hand} arm",
+            "<extend> {poss} {hand} arm forward",
+            "<reach> for something in front with the {hand} hand",
+        ]
     if kind == "stretch":
         if variant == "out":
-            return ["<stretch> {poss} arms out to the sides", "<spread> {poss} arms wide and <stretch>",
-                    "<stretch> both arms out"]
+            return [
+                "<stretch> {poss} arms out to the sides",
+                "<spread> {poss} arms wide and <stretch>",
+                "<stretch> both arms out",
+            ]
         if variant == "up":
-            return ["<stretch> {poss} arms up", "<reach> both arms up and <stretch>", "<stretch> upward",
-                    "<stretch> both arms above {poss} head"]
-        return ["<stretch> {poss} arms above {poss} head and <lean> to the sides", "<do> a side stretch",
-                "<stretch> to both sides", "<lean> from side to side with {poss} arms up"]
+            return [
+                "<stretch> {poss} arms up",
+                "<reach> both arms up and <stretch>",
+                "<stretch> upward",
+                "<stretch> both arms above {poss} head",
+            ]
+        return [
+            "<stretch> {poss} arms above {poss} head and <lean> to the sides",
+            "<do> a side stretch",
+            "<stretch> to both sides",
+            "<lean> from side to side with {poss} arms up",
+        ]
     if kind == "drink":
-        return [f"<drink> from a cup with {{poss}} {hand} hand", f"<take> a drink with the {hand} hand",
-                f"<bring> {{poss}} {hand} hand to {{poss}} mouth",
-                f"<drink> something with {{poss}} {hand} hand"]
+        return [
+            "<drink> from a cup with {poss} {hand} hand",
+            "<take> a drink with the {hand} hand",
+            "<bring> {poss} {hand} hand to {poss} mouth",
+            "<drink> something with {poss} {hand} hand",
+        ]
     if kind == "throw":
-        return [f"<throw> something with {{poss}} {hand} hand", f"<throw> a ball with the {hand} arm",
-                f"<throw> an object overhand with {{poss}} {hand} hand",
-                f"<make> a throwing motion with the {hand} arm"]
+        return [
+            "<throw> something with {poss} {hand} hand",
+            "<throw> a ball with the {hand} arm",
+            "<throw> an object overhand with {poss} {hand} hand",
+            "<make> a throwing motion with the {hand} arm",
+        ]
     raise ValueError(f"no phrases for action kind {kind!r}")
 
 
@@ -529,14 +787,19 @@ def _arm_phrases(action: Action) -> list[str]:
 # Whole captions
 
 _JOIN_2 = (
-    ("{a}, then {b}", "3sg", "3sg"), ("{a} and then {b}", "3sg", "3sg"), ("{a} before {b}", "3sg", "ing"),
-    ("{a}, and then {b}", "3sg", "3sg"), ("first {a}, then {b}", "3sg", "3sg"), ("{a} and {b}", "3sg", "3sg"),
+    ("{a}, then {b}", "3sg", "3sg"),
+    ("{a} and then {b}", "3sg", "3sg"),
+    ("{a} before {b}", "3sg", "ing"),
+    ("{a}, and then {b}", "3sg", "3sg"),
+    ("first {a}, then {b}", "3sg", "3sg"),
+    ("{a} and {b}", "3sg", "3sg"),
     ("{a}, after that {b}", "3sg", "3sg"),
 )
 _JOIN_3 = (
-    ("{a}, {b}, and then {c}", "3sg", "3sg", "3sg"), ("{a}, then {b}, then {c}", "3sg", "3sg", "3sg"),
-    ("first {a}, then {b} and finally {c}", "3sg", "3sg", "3sg"), ("{a} and {b} before {c}", "3sg", "3sg",
-                                                                   "ing"),
+    ("{a}, {b}, and then {c}", "3sg", "3sg", "3sg"),
+    ("{a}, then {b}, then {c}", "3sg", "3sg", "3sg"),
+    ("first {a}, then {b} and finally {c}", "3sg", "3sg", "3sg"),
+    ("{a} and {b} before {c}", "3sg", "3sg", "ing"),
     ("{a}, {b} and {c}", "3sg", "3sg", "3sg"),
 )
 _JOIN_4 = (
@@ -545,8 +808,9 @@ _JOIN_4 = (
     ("first {a}, {b}, then {c} and {d}", "3sg", "3sg", "3sg", "3sg"),
 )
 _OVERLAY = (  # (pattern, form of a (the body action), form of b (the arm action))
-    ("{a} while {b}", "3sg", "ing"), ("{b} while {a}", "ing", "3sg"), ("{a} and {b} at the same time", "3sg",
-                                                                       "3sg"),
+    ("{a} while {b}", "3sg", "ing"),
+    ("{b} while {a}", "ing", "3sg"),
+    ("{a} and {b} at the same time", "3sg", "3sg"),
     ("{a}, {b}", "3sg", "ing"),
 )
 
@@ -590,8 +854,10 @@ def _whole_clip_line(program: Program, rng: np.random.Generator) -> CaptionLine:
         joins = {2: _JOIN_2, 3: _JOIN_3, 4: _JOIN_4}[len(segments)]
         for _ in range(6):  # avoid "... and then ... and then ..." when a phrase has its own "then"
             pattern, *forms = joins[int(rng.integers(len(joins)))]
-            slots = {key: _segment_parts(segment, rng, form)
-                     for key, segment, form in zip("abcd", segments, forms, strict=False)}
+            slots = {
+                key: _segment_parts(segment, rng, form)
+                for key, segment, form in zip("abcd", segments, forms, strict=False)
+            }
             inner = " ".join(template for part in slots.values() for template, _ in part)
             if not (" then " in f" {inner} " and "then" in pattern):
                 break
