@@ -12,6 +12,7 @@ allocates the array it declares; pickled arrays are never loaded.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -73,6 +74,13 @@ def atomic_write(path: str | Path, data: bytes | str) -> None:
         stream.write(payload)
         stream.flush()
         os.fsync(stream.fileno())
+
+
+def save_npy(path: str | Path, array: np.ndarray) -> None:
+    """Write one array as .npy (no pickles), atomically."""
+    buffer = io.BytesIO()
+    np.save(buffer, np.asarray(array), allow_pickle=False)
+    atomic_write(path, buffer.getvalue())
 
 
 def read_json(path: str | Path, what: str, *, max_bytes: int | None = None) -> Any:

@@ -11,7 +11,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from maskcontrol.errors import InputError
+from maskcontrol.errors import InputError, one_line
 
 logger = logging.getLogger("maskcontrol")
 
@@ -128,7 +128,7 @@ def cmd_app(args: argparse.Namespace) -> None:
 
 
 def cmd_timeline(args: argparse.Namespace) -> None:
-    from maskcontrol.generation.timeline import timeline_to_folder
+    from maskcontrol.apps.folders import timeline_to_folder
 
     paths = timeline_to_folder(args.spec, Path(args.out), model_dir=args.model, seed=args.seed,
                                schedule=args.schedule, video=not args.no_video, device=args.device)
@@ -137,7 +137,7 @@ def cmd_timeline(args: argparse.Namespace) -> None:
 
 
 def cmd_edit(args: argparse.Namespace) -> None:
-    from maskcontrol.generation.timeline import edit_to_folder
+    from maskcontrol.apps.folders import edit_to_folder
 
     paths = edit_to_folder(args.motion, args.part, args.text, Path(args.out), span=args.span,
                            model_dir=args.model, seed=args.seed, schedule=args.schedule,
@@ -204,11 +204,16 @@ class _Parser(argparse.ArgumentParser):
     every other bad input; subcommand parsers inherit this class."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"error: {self.prog}: {_one_line(message)} (see {self.prog} --help)\n")
+        self.exit(2, f"error: {self.prog}: {one_line(message)} (see {self.prog} --help)\n")
 
 
-def _one_line(text: str) -> str:
-    return str(text).replace("\r", " ").replace("\n", " ")
+def _add_generation_options(p: argparse.ArgumentParser) -> None:
+    """The options every generating command shares."""
+    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--schedule", default="fast", help="logits optimisation: fast (default), accurate, paper or none")
+    p.add_argument("--no-video", action="store_true", help="skip the mp4")
+    p.add_argument("--device", default="cpu")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -271,13 +276,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--control", default=None, help="control spec: .json or .npy (T, 22, 3) with NaN where free")
     p.add_argument("--objective", default=None, help="objective spec .json, a preset name, or module:function")
-    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
-    p.add_argument("--schedule", default="fast", help="logits optimisation: fast (default), accurate, paper or none")
     p.add_argument("--no-control-branch", action="store_true", help="ablation: skip the logits regularizer")
     p.add_argument("--num-samples", type=int, default=1, help="motions to generate (batched)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-video", action="store_true", help="skip the mp4")
-    p.add_argument("--device", default="cpu")
+    _add_generation_options(p)
     p.set_defaults(handler=cmd_generate)
 
     p = commands.add_parser("evaluate", help="evaluate a model on a benchmark protocol (paper Tab. 2-5)")
@@ -315,11 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("timeline", help="generate a body-part timeline (prompts per part and span)")
     p.add_argument("spec", help="timeline .json: length_seconds and entries {text, part, start, end}")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--schedule", default="fast", help="logits optimisation: fast (default), accurate, paper or none")
-    p.add_argument("--no-video", action="store_true", help="skip the mp4")
-    p.add_argument("--device", default="cpu")
+    _add_generation_options(p)
     p.set_defaults(handler=cmd_timeline)
 
     p = commands.add_parser("edit", help="regenerate one body part of a motion from text, keeping the rest")
@@ -330,11 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--span", type=float, nargs=2, default=None, metavar=("START", "END"),
                    help="edit only this time span, in seconds (default: the whole motion)")
-    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--schedule", default="fast", help="logits optimisation: fast (default), accurate, paper or none")
-    p.add_argument("--no-video", action="store_true", help="skip the mp4")
-    p.add_argument("--device", default="cpu")
+    _add_generation_options(p)
     p.set_defaults(handler=cmd_edit)
 
     data = commands.add_parser("data", help="datasets: synthesize, inspect, import").add_subparsers(
@@ -389,13 +382,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         handler(args)
     except InputError as error:
-        sys.stderr.write(f"error: {_one_line(error)}\n")
+        sys.stderr.write(f"error: {one_line(error)}\n")
         return 2
     except FileNotFoundError as error:
-        sys.stderr.write(f"error: file not found: {_one_line(error.filename or error)}\n")
+        sys.stderr.write(f"error: file not found: {one_line(error.filename or error)}\n")
         return 2
     except (PermissionError, IsADirectoryError, NotADirectoryError, FileExistsError) as error:
-        sys.stderr.write(f"error: {_one_line(error.strerror or error)}: {_one_line(error.filename)}\n")
+        sys.stderr.write(f"error: {one_line(error.strerror or error)}: {one_line(error.filename)}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")

@@ -1,18 +1,35 @@
-"""Writing a generated motion to a folder: joints.npy, features.npy, motion.bvh, motion.mp4, top_view.png and
-report.json (prompt, settings, timings and per-joint control errors)."""
+"""Output folders of the command line and the web app: a generated motion's files (joints.npy, features.npy,
+motion.bvh, motion.mp4, top_view.png and report.json with the prompt, settings, timings and per-joint control
+errors), and the generate / timeline / edit commands that validate everything, generate and write them."""
 
 from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 
 import numpy as np
 
+from maskcontrol.errors import InputError
+from maskcontrol.files import atomic_write, save_npy
+from maskcontrol.generation.control import ControlSignal, load_control, validate_length
+from maskcontrol.generation.objectives import load_objective_for_cli
+from maskcontrol.generation.pipeline import MaskControlPipeline, validate_texts
+from maskcontrol.generation.schedule import schedule_from_name
+from maskcontrol.generation.timeline import (
+    edit_motion,
+    generate_timeline,
+    load_timeline,
+    parse_part,
+    validate_edit_motion,
+    validate_prompt,
+    validate_span,
+)
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.bvh import write_bvh
-from maskcontrol.generation.control import ControlSignal
-from maskcontrol.files import atomic_write
+from maskcontrol.motion.io import load_motion
+from maskcontrol.motion.render import plot_top_view, render_animation
 
 
 def control_report(joints: np.ndarray, signal: ControlSignal | None) -> dict:
@@ -46,8 +63,6 @@ def control_report(joints: np.ndarray, signal: ControlSignal | None) -> dict:
 
 def check_out_dir(out_dir: str | Path) -> Path:
     """InputError unless `out_dir` is a folder or can become one (checked before anything is generated)."""
-    from maskcontrol.errors import InputError
-
     out_dir = Path(out_dir)
     for folder in (out_dir, *out_dir.parents):
         if folder.exists():
@@ -73,17 +88,15 @@ def write_motion_folder(
     prefix: str = "",
 ) -> list[Path]:
     """Write one motion's files into out_dir and return their paths (the report last)."""
-    from maskcontrol.motion.render import plot_top_view, render_animation
-
     check_out_dir(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     targets = signal.as_dense(len(joints)) if signal is not None else None
     written = []
     path = out_dir / f"{prefix}joints.npy"
-    np.save(path, joints.astype(np.float32))
+    save_npy(path, joints.astype(np.float32))
     written.append(path)
     path = out_dir / f"{prefix}features.npy"
-    np.save(path, features.astype(np.float32))
+    save_npy(path, features.astype(np.float32))
     written.append(path)
     path = out_dir / f"{prefix}motion.bvh"
     write_bvh(path, joints)
@@ -121,12 +134,6 @@ def generate_to_folder(
 
     Everything is validated before anything is generated or written, so bad input leaves no files behind.
     """
-    import time
-
-    from maskcontrol.generation.control import load_control, validate_length
-    from maskcontrol.errors import InputError
-    from maskcontrol.generation.pipeline import MaskControlPipeline, validate_texts
-
     validate_texts([text])
     check_out_dir(out_dir)
     if isinstance(num_samples, bool) or not 1 <= int(num_samples) <= 64:
@@ -137,8 +144,6 @@ def generate_to_folder(
     length = validate_length(length)
     objective_fn, obstacles, regions = None, None, None
     if objective is not None:
-        from maskcontrol.generation.objectives import load_objective_for_cli
-
         objective_fn, obstacles, regions = load_objective_for_cli(objective, length)
     pipe = MaskControlPipeline.from_pretrained(model_dir, device=device)
     started = time.perf_counter()
@@ -160,3 +165,80 @@ def generate_to_folder(
             obstacles=obstacles, regions=regions, title=text, video=video, prefix=prefix,
         )
     return written
+
+
+def timeline_to_folder(
+    spec_path: str | Path,
+    out_dir: Path,
+    *,
+    model_dir: str | Path | None = None,
+    seed: int = 0,
+    schedule: str = "fast",
+    video: bool = True,
+    device: str = "cpu",
+) -> list[Path]:
+    """Validate, generate and write a timeline: the motion files plus timeline.json. Everything is checked
+    before anything is generated or written."""
+    spec = load_timeline(spec_path)
+    schedule_from_name(schedule)
+    pipe = MaskControlPipeline.from_pretrained(model_dir, device=device)
+    result = generate_timeline(pipe, spec, seed=seed, schedule=schedule)
+    report = {
+        "kind": "timeline",
+        "spec": str(spec_path),
+        "length": spec.length,
+        "seed": seed,
+        "schedule": schedule,
+        "model": str(model_dir or "bundled"),
+        "seconds": round(result.seconds, 3),
+        "entries": [
+            {"text": e.text, "part": e.part, "start": e.start / sk.FPS, "end": e.end / sk.FPS}
+            for e in spec.entries
+        ],
+    }
+    title = " | ".join(f"{e.part}: {e.text}" for e in spec.entries)[:120]
+    out_dir = Path(out_dir)
+    written = write_motion_folder(
+        out_dir, result.joints, result.features, report=report, title=title, video=video
+    )
+    path = out_dir / "timeline.json"
+    atomic_write(path, json.dumps(result.report(), indent=2) + "\n")
+    return written + [path]
+
+
+def edit_to_folder(
+    motion_path: str | Path,
+    part: str,
+    text: str,
+    out_dir: Path,
+    *,
+    span: tuple[float, float] | None = None,
+    model_dir: str | Path | None = None,
+    seed: int = 0,
+    schedule: str = "fast",
+    video: bool = True,
+    device: str = "cpu",
+) -> list[Path]:
+    """Validate, edit and write: the motion files (report.json holds the edit report)."""
+    text = validate_prompt(text, "the edit text")
+    parse_part(part)
+    motion = load_motion(motion_path)
+    joints = validate_edit_motion(motion.joints)
+    validate_span(span, len(joints))
+    schedule_from_name(schedule)
+    pipe = MaskControlPipeline.from_pretrained(model_dir, device=device)
+    result = edit_motion(pipe, joints, part, text, span=span, seed=seed, schedule=schedule)
+    report = {
+        "kind": "edit",
+        "input": str(motion_path),
+        "model": str(model_dir or "bundled"),
+        **result.report,
+    }
+    return write_motion_folder(
+        Path(out_dir),
+        result.joints,
+        result.features,
+        report=report,
+        title=f"edit {result.report['part']}: {text}"[:120],
+        video=video,
+    )

@@ -60,18 +60,20 @@ class MotionOutput:
         return self.joints[i, : self.lengths[i]]
 
 
-def validate_texts(texts: Sequence[str]) -> list[str]:
-    if isinstance(texts, str):
-        texts = [texts]
-    out = []
-    for text in texts:
-        if not isinstance(text, str) or not text.strip():
-            raise InputError("a text prompt must be a non-empty string")
-        if len(text) > MAX_TEXT_CHARS:
-            raise InputError(f"a text prompt must be at most {MAX_TEXT_CHARS} characters, got {len(text)}")
-        check_text_characters(text, "a text prompt")
-        out.append(text.strip())
-    return out
+def validate_text(text: object, what: str = "a text prompt") -> str:
+    """`text` stripped; InputError naming `what` unless it is a non-empty string of at most MAX_TEXT_CHARS
+    characters without control characters."""
+    if not isinstance(text, str) or not text.strip():
+        raise InputError(f"{what} must be a non-empty string")
+    if len(text) > MAX_TEXT_CHARS:
+        raise InputError(f"{what} must be at most {MAX_TEXT_CHARS} characters, got {len(text)}")
+    check_text_characters(text, what)
+    return text.strip()
+
+
+def validate_texts(texts: Sequence[str] | str) -> list[str]:
+    """One prompt or a list of prompts, each checked by `validate_text`."""
+    return [validate_text(text) for text in ([texts] if isinstance(texts, str) else texts)]
 
 
 def check_text_characters(text: str, what: str = "a text prompt") -> None:

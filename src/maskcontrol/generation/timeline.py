@@ -52,7 +52,7 @@ Python:
 
 from __future__ import annotations
 
-import json
+
 import logging
 import math
 import time
@@ -67,8 +67,11 @@ from maskcontrol.motion import skeleton as sk
 from maskcontrol.models.config import Config
 from maskcontrol.generation.control import ControlSignal
 from maskcontrol.errors import InputError
-from maskcontrol.files import atomic_write
+from maskcontrol.files import read_json
+from maskcontrol.generation.pipeline import validate_text
 from maskcontrol.generation.schedule import OptimizationSchedule, schedule_from_name
+from maskcontrol.motion.features import joints_to_features
+from maskcontrol.motion.kinematics import facing_forward, retarget_to_canonical
 
 logger = logging.getLogger(__name__)
 
@@ -143,16 +146,9 @@ def _finite_number(value, what: str) -> float:
     return number
 
 
-def _text(value, what: str) -> str:
-    from maskcontrol.generation.pipeline import MAX_TEXT_CHARS, check_text_characters
-
-    if not isinstance(value, str) or not value.strip():
-        raise InputError(f"{what} must be a non-empty string")
-    text = " ".join(value.split())
-    if len(text) > MAX_TEXT_CHARS:
-        raise InputError(f"{what} must be at most {MAX_TEXT_CHARS} characters, got {len(text)}")
-    check_text_characters(text, what)
-    return text
+def validate_prompt(value, what: str) -> str:
+    """A prompt of an entry or an edit, whitespace folded, checked as the pipeline checks prompts."""
+    return validate_text(" ".join(value.split()) if isinstance(value, str) else value, what)
 
 
 def parse_part(value, what: str = "part") -> tuple[str, tuple[int, ...]]:
@@ -218,7 +214,7 @@ def parse_timeline(spec: dict) -> TimelineSpec:
                 f"length {_short(length)} is outside {sk.MIN_FRAMES}..{MAX_TIMELINE_FRAMES} frames"
             )
         limit = length
-    base_text = _text(spec["base_text"], "base_text") if spec.get("base_text") is not None else None
+    base_text = validate_prompt(spec["base_text"], "base_text") if spec.get("base_text") is not None else None
     raw = spec.get("entries")
     if not isinstance(raw, list):
         raise InputError("timeline 'entries' must be a list of {text, part, start, end} objects")
@@ -238,7 +234,7 @@ def parse_timeline(spec: dict) -> TimelineSpec:
         for key in ("text", "part", "start", "end"):
             if key not in item:
                 raise InputError(f"{where} needs a '{key}'")
-        text = _text(item["text"], f"{where}.text")
+        text = validate_prompt(item["text"], f"{where}.text")
         label, joints = parse_part(item["part"], f"{where}.part")
         start = _finite_number(item["start"], f"{where}.start")
         end = _finite_number(item["end"], f"{where}.end")
@@ -288,19 +284,7 @@ def load_timeline(path: str | Path) -> TimelineSpec:
     path = Path(path)
     if path.suffix.lower() != ".json":
         raise InputError(f"a timeline spec must be a .json file, got {path.name}")
-    if not path.is_file():
-        raise InputError(f"timeline file not found: {path}")
-    if path.stat().st_size > MAX_SPEC_BYTES:
-        raise InputError(f"timeline file {path} is larger than {MAX_SPEC_BYTES // 1024} KB")
-    try:
-        spec = json.loads(path.read_text(encoding="utf-8"))
-    except ValueError as error:  # JSONDecodeError, UnicodeDecodeError, an integer of > 4300 digits
-        raise InputError(
-            f"timeline file {path} is not valid JSON: {' '.join(str(error).split())[:200]}"
-        ) from None
-    except RecursionError:
-        raise InputError(f"timeline file {path} is nested too deeply") from None
-    return parse_timeline(spec)
+    return parse_timeline(read_json(path, "timeline file", max_bytes=MAX_SPEC_BYTES))
 
 
 def as_timeline(spec: TimelineSpec | dict | str | Path) -> TimelineSpec:
@@ -445,8 +429,6 @@ IDENTITY = PlanarTransform(0.0, 0.0, 0.0)
 
 def facing_yaw(pose: np.ndarray) -> float:
     """Heading (radians from +Z towards +X) of a pose (22, 3), as HumanML3D's canonicalisation measures it."""
-    from maskcontrol.motion.kinematics import facing_forward
-
     forward = facing_forward(torch.as_tensor(np.asarray(pose, dtype=np.float64))).numpy()
     return math.atan2(float(forward[0]), float(forward[2]))
 
@@ -692,8 +674,6 @@ class TimelineResult:
 
 
 def _features_of(joints: np.ndarray) -> np.ndarray:
-    from maskcontrol.motion.features import joints_to_features
-
     return joints_to_features(joints)[0]
 
 
@@ -863,9 +843,7 @@ def edit_motion(
     """Regenerate one body part of a motion (T, 22, 3) from text, optionally over a span (seconds), keeping
     every other joint (and all frames outside the span) as joint control from the input. Motions longer than
     one window are edited window by window (see the module docstring)."""
-    from maskcontrol.motion.kinematics import retarget_to_canonical
-
-    text = _text(text, "the edit text")
+    text = validate_prompt(text, "the edit text")
     label, part_joints = parse_part(part)
     joints = validate_edit_motion(joints)
     first, stop = validate_span(span, len(joints))
@@ -968,94 +946,3 @@ def window_borders(windows: Sequence[dict | Window]) -> list[int]:
         if overlap:
             out += [start, start + overlap]
     return out
-
-
-# ---------------------------------------------------------------------------------------------- to folders
-
-
-def _load_pipe(model_dir, device: str):
-    from maskcontrol.generation.pipeline import MaskControlPipeline
-
-    return MaskControlPipeline.from_pretrained(model_dir, device=device)
-
-
-def timeline_to_folder(
-    spec_path: str | Path,
-    out_dir: Path,
-    *,
-    model_dir: str | Path | None = None,
-    seed: int = 0,
-    schedule: str = "fast",
-    video: bool = True,
-    device: str = "cpu",
-) -> list[Path]:
-    """Validate, generate and write a timeline: the motion files plus timeline.json. Everything is checked
-    before anything is generated or written."""
-    from maskcontrol.apps.folders import write_motion_folder
-
-    spec = load_timeline(spec_path)
-    schedule_from_name(schedule)
-    pipe = _load_pipe(model_dir, device)
-    result = generate_timeline(pipe, spec, seed=seed, schedule=schedule)
-    report = {
-        "kind": "timeline",
-        "spec": str(spec_path),
-        "length": spec.length,
-        "seed": seed,
-        "schedule": schedule,
-        "model": str(model_dir or "bundled"),
-        "seconds": round(result.seconds, 3),
-        "entries": [
-            {"text": e.text, "part": e.part, "start": e.start / sk.FPS, "end": e.end / sk.FPS}
-            for e in spec.entries
-        ],
-    }
-    title = " | ".join(f"{e.part}: {e.text}" for e in spec.entries)[:120]
-    out_dir = Path(out_dir)
-    written = write_motion_folder(
-        out_dir, result.joints, result.features, report=report, title=title, video=video
-    )
-    path = out_dir / "timeline.json"
-    atomic_write(path, json.dumps(result.report(), indent=2) + "\n")
-    return written + [path]
-
-
-def edit_to_folder(
-    motion_path: str | Path,
-    part: str,
-    text: str,
-    out_dir: Path,
-    *,
-    span: tuple[float, float] | None = None,
-    model_dir: str | Path | None = None,
-    seed: int = 0,
-    schedule: str = "fast",
-    video: bool = True,
-    device: str = "cpu",
-) -> list[Path]:
-    """Validate, edit and write: the motion files (report.json holds the edit report)."""
-    from maskcontrol.motion.io import load_motion
-    from maskcontrol.apps.folders import write_motion_folder
-
-    text = _text(text, "the edit text")
-    parse_part(part)
-    motion = load_motion(motion_path)
-    joints = validate_edit_motion(motion.joints)
-    validate_span(span, len(joints))
-    schedule_from_name(schedule)
-    pipe = _load_pipe(model_dir, device)
-    result = edit_motion(pipe, joints, part, text, span=span, seed=seed, schedule=schedule)
-    report = {
-        "kind": "edit",
-        "input": str(motion_path),
-        "model": str(model_dir or "bundled"),
-        **result.report,
-    }
-    return write_motion_folder(
-        Path(out_dir),
-        result.joints,
-        result.features,
-        report=report,
-        title=f"edit {result.report['part']}: {text}"[:120],
-        video=video,
-    )

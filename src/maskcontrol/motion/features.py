@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -13,7 +12,7 @@ from torch import Tensor
 
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
-from maskcontrol.files import atomic_write, load_npy
+from maskcontrol.files import load_npy, save_npy
 from maskcontrol.motion.feature_layout import (
     FEATURE_DIM,
     FOOT_CONTACT,
@@ -269,9 +268,7 @@ class Normalizer:
         return features * self.std + self.mean
 
     def save(self, path: str | Path) -> None:
-        buffer = io.BytesIO()
-        np.save(buffer, np.stack([self.mean, self.std]))
-        atomic_write(path, buffer.getvalue())  # ranks of a multi-process run write it at once
+        save_npy(path, np.stack([self.mean, self.std]))  # atomic: ranks of a multi-process run write it at once
 
     @classmethod
     def load(cls, path: str | Path) -> Normalizer:

@@ -11,7 +11,6 @@ renamed), so a failed save never leaves a partial file.
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -24,7 +23,7 @@ from maskcontrol.motion.bvh import read_bvh, resample_joints, write_bvh
 from maskcontrol.errors import InputError
 from maskcontrol.motion.features import features_to_joints, joints_to_features
 from maskcontrol.motion.feature_layout import FEATURE_DIM
-from maskcontrol.files import atomic_write, load_npy
+from maskcontrol.files import load_npy, save_npy
 
 MotionKind = Literal["joints", "features", "bvh"]
 TARGETS: tuple[str, ...] = ("joints", "features", "bvh")
@@ -147,12 +146,6 @@ def _check_target(path: Path, to: str) -> None:
         raise InputError(f"{path}: a {to} file must end in {_SUFFIX[to]}")
 
 
-def _npy_bytes(array: np.ndarray) -> bytes:
-    buffer = io.BytesIO()
-    np.save(buffer, array, allow_pickle=False)
-    return buffer.getvalue()
-
-
 def save_motion(
     path: str | Path,
     joints: np.ndarray,
@@ -182,7 +175,7 @@ def save_motion(
     if array.shape[0] < 2:
         raise InputError(f"the clip is shorter than 2 frames at {sk.FPS} fps")
     data = array.astype(np.float32) if to == "joints" else _features_of(array)
-    atomic_write(path, _npy_bytes(data))
+    save_npy(path, data)
 
 
 def convert_motion(
@@ -207,7 +200,7 @@ def convert_motion(
     _check_target(out, to)
     motion = load_motion(in_path, fps=fps)
     if to == "features":
-        atomic_write(out, _npy_bytes(motion.features))
+        save_npy(out, motion.features)
     else:
         save_motion(out, motion.joints, to)
     return out
