@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 import sys
 from pathlib import Path
 
@@ -193,6 +194,16 @@ def test_clip_full_model_folder(tmp_path: Path) -> None:
     assert torch.allclose(ClipTextEncoder(tmp_path).encode(CLIP_TEXTS), reference, atol=1e-6)
 
 
+class _WritesOnLoad:
+    """A pickle that leaves a file behind when it is unpickled."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def __reduce__(self):  # noqa: ANN204
+        return (Path.touch, (Path(self.path),))
+
+
 def test_clip_incomplete_folders(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     transformers = pytest.importorskip("transformers")
     tokenizer = _tiny_clip_tokenizer(transformers)
@@ -208,6 +219,16 @@ def test_clip_incomplete_folders(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
     save_file({"something.weight": torch.zeros(2)}, str(tmp_path / "model.safetensors"))
     with pytest.raises(InputError, match="lacks text weights"):
         ClipTextEncoder(tmp_path)
+
+    # A folder whose weights are only a pickle is refused before anything opens it.
+    (tmp_path / "model.safetensors").unlink()
+    marker = tmp_path / "unpickled"
+    (tmp_path / "pytorch_model.bin").write_bytes(pickle.dumps(_WritesOnLoad(str(marker))))
+    with pytest.raises(InputError, match="pytorch_model.bin, a pickle, which is never opened") as caught:
+        ClipTextEncoder(tmp_path)
+    assert "\n" not in str(caught.value) and not marker.exists()
+    (tmp_path / "pytorch_model.bin").unlink()
+    save_file({"something.weight": torch.zeros(2)}, str(tmp_path / "model.safetensors"))
 
     monkeypatch.setitem(sys.modules, "transformers", None)  # as if it were not installed
     with pytest.raises(InputError, match="pip install transformers"):

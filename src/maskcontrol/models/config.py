@@ -15,10 +15,9 @@ from dataclasses import dataclass
 from typing import Any, Self
 
 from maskcontrol.motion import skeleton as sk
+from maskcontrol.models.text_encoders import MINILM_DIM
 from maskcontrol.motion.feature_layout import FEATURE_DIM, RIC
 
-MINILM_DIM = 384  # sentence vector size of our default text encoder (all-MiniLM-L6-v2)
-CLIP_DIM = 512  # sentence vector size of CLIP ViT-B/32, the encoder the MoMask/MaskControl releases use
 MAX_TOKENS = sk.MAX_FRAMES // sk.UNIT_LENGTH  # 49 tokens for the 196-frame window
 
 

@@ -18,19 +18,20 @@ Encoders run on the device of their weights (``encoder.to(device)``) and always 
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
+import safetensors.torch
 import torch
 import torch.nn.functional as F
 from einops import rearrange
+from tokenizers import Tokenizer
 from torch import Tensor, nn
 
-from maskcontrol.errors import InputError
-from maskcontrol.files import atomic_output
+from maskcontrol.errors import InputError, one_line
+from maskcontrol.files import atomic_output, read_json
 
 __all__ = [
     "BertConfig",
@@ -42,8 +43,9 @@ __all__ = [
     "load_text_encoder",
 ]
 
-MINILM_DIM = 384
+MINILM_DIM = 384  # sentence vector size of the default text encoder (all-MiniLM-L6-v2); CLIP ViT-B/32: 512
 CLIP_MAX_TOKENS = 77  # CLIP's context length, [SOT] and [EOT] included
+MAX_CONFIG_BYTES = 1024 * 1024  # a model folder's config.json or weight index is never larger
 
 
 @runtime_checkable
@@ -125,7 +127,9 @@ class BertConfig:
     @classmethod
     def from_json(cls, path: str | Path, max_length: int | None = None) -> BertConfig:
         """Read a BERT ``config.json`` (the keys this class names; others are ignored)."""
-        raw = json.loads(Path(path).read_text())
+        raw = read_json(path, "BERT config", max_bytes=MAX_CONFIG_BYTES)
+        if not isinstance(raw, dict):
+            raise InputError(f"{path} must hold a JSON object")
         if raw.get("model_type", "bert") != "bert" or raw.get("hidden_act", "gelu") != "gelu":
             raise InputError(f"{path} is not a BERT config with GELU activations")
         if raw.get("position_embedding_type", "absolute") != "absolute":
@@ -238,9 +242,6 @@ class MiniLMTextEncoder(_FrozenEncoder):
 
     def __init__(self, path: str | Path | None = None, max_length: int | None = None) -> None:
         super().__init__()
-        from safetensors.torch import load_file
-        from tokenizers import Tokenizer
-
         folder = _default_minilm_path() if path is None else Path(path)
         missing = [
             n for n in ("config.json", "tokenizer.json", "model.safetensors") if not (folder / n).is_file()
@@ -249,7 +250,8 @@ class MiniLMTextEncoder(_FrozenEncoder):
             raise InputError(f"MiniLM folder {folder} lacks {', '.join(missing)}")
         st_config = folder / "sentence_bert_config.json"
         if max_length is None and st_config.is_file():
-            max_length = json.loads(st_config.read_text()).get("max_seq_length")
+            settings = read_json(st_config, "sentence-transformers config", max_bytes=MAX_CONFIG_BYTES)
+            max_length = settings.get("max_seq_length") if isinstance(settings, dict) else None
         self.config = BertConfig.from_json(folder / "config.json", max_length=max_length)
         self.dim = self.config.hidden_size
 
@@ -263,7 +265,7 @@ class MiniLMTextEncoder(_FrozenEncoder):
         # Plain CPU construction (≈0.2 s of wasted random init) beats torch.device("meta") here: the meta path
         # imports torch._refs on first use (≈1.5 s).
         self.bert = _Bert(self.config)
-        weights = _rename_bert_weights(load_file(str(folder / "model.safetensors")))
+        weights = _rename_bert_weights(safetensors.torch.load_file(str(folder / "model.safetensors")))
         try:
             self.bert.load_state_dict(weights, strict=True, assign=True)
         except RuntimeError as e:
@@ -320,12 +322,50 @@ class MiniLMTextEncoder(_FrozenEncoder):
 # CLIP: optional, through transformers
 # ----------------------------------------------------------------------------------------------------------
 
-_WEIGHT_FILES = (
-    "model.safetensors",
-    "model.safetensors.index.json",
-    "pytorch_model.bin",
-    "pytorch_model.bin.index.json",
-)
+WEIGHTS_FILE = "model.safetensors"
+WEIGHTS_INDEX_FILE = "model.safetensors.index.json"  # a sharded checkpoint: weight name -> shard file
+PICKLED_WEIGHT_FILES = ("pytorch_model.bin", "pytorch_model.bin.index.json")  # refused, never opened
+TEXT_WEIGHT_PREFIXES = ("text_model.", "text_projection.")  # a CLIPModel's text tower, as the text model names it
+
+
+def _clip_text_config(transformers, folder: Path):  # noqa: ANN001, ANN202 (transformers is optional)
+    """The text tower's config from the folder's config.json (a CLIPModel's or a CLIPTextModel's)."""
+    data = read_json(folder / "config.json", "CLIP config", max_bytes=MAX_CONFIG_BYTES)
+    if not isinstance(data, dict):
+        raise InputError(f"CLIP folder {folder}: config.json must hold a JSON object")
+    if data.get("model_type") == "clip":  # a whole CLIPModel: its text_config plus the shared projection size
+        text = dict(data.get("text_config") or {})
+        text["projection_dim"] = data.get("projection_dim", text.get("projection_dim", 512))
+    else:
+        text = data
+    try:
+        return transformers.CLIPTextConfig.from_dict(text)
+    except (TypeError, ValueError) as error:
+        raise InputError(f"CLIP folder {folder}: bad config.json ({one_line(error, 150)})") from None
+
+
+def _clip_text_weights(folder: Path) -> dict[str, Tensor]:
+    """The text tower's weights, read with safetensors only (one file or the shards of an index)."""
+    if (folder / WEIGHTS_FILE).is_file():
+        shards = [folder / WEIGHTS_FILE]
+    else:
+        index = read_json(folder / WEIGHTS_INDEX_FILE, "CLIP weight index", max_bytes=MAX_CONFIG_BYTES)
+        weight_map = index.get("weight_map") if isinstance(index, dict) else None
+        if not isinstance(weight_map, dict) or not all(isinstance(f, str) for f in weight_map.values()):
+            raise InputError(f"CLIP folder {folder}: {WEIGHTS_INDEX_FILE} has no weight_map of file names")
+        names = sorted(set(weight_map.values()))
+        if any(Path(name).name != name or not name.endswith(".safetensors") for name in names):
+            raise InputError(f"CLIP folder {folder}: {WEIGHTS_INDEX_FILE} names a shard that is not a "
+                             ".safetensors file in the folder")
+        shards = [folder / name for name in names]
+    state: dict[str, Tensor] = {}
+    for shard in shards:
+        try:
+            tensors = safetensors.torch.load_file(str(shard), device="cpu")
+        except Exception as error:  # safetensors raises its own error types for truncated or garbled files
+            raise InputError(f"cannot read CLIP weights {shard} ({type(error).__name__})") from None
+        state.update({k: v for k, v in tensors.items() if k.startswith(TEXT_WEIGHT_PREFIXES)})
+    return state
 
 
 class ClipTextEncoder(_FrozenEncoder):
@@ -334,7 +374,8 @@ class ClipTextEncoder(_FrozenEncoder):
     The folder is what ``save_pretrained`` writes for a ``CLIPModel`` (e.g. a copy of
     ``openai/clip-vit-base-patch32``; the vision tower is ignored) or a ``CLIPTextModelWithProjection``, plus
     the tokenizer files (``tokenizer.json``, or ``vocab.json`` + ``merges.txt``). Needs the optional
-    `transformers`.
+    `transformers` for the network and the tokenizer. The weights are read with safetensors only: a folder
+    that holds only ``pytorch_model.bin`` (a pickle) is refused without opening it.
 
     `encode` returns the projected embedding of the end-of-text token, like OpenAI's ``encode_text``; MoMask
     (whose text conditioning MaskControl reuses) feeds ``encode_text(...).float()`` to its transformer without
@@ -350,18 +391,24 @@ class ClipTextEncoder(_FrozenEncoder):
         super().__init__()
         folder = Path(path)
         try:
-            import transformers
+            import transformers  # optional dependency (extra "clip"), imported only when CLIP is asked for
         except ImportError:
             raise InputError(
                 "the CLIP text encoder needs transformers: pip install transformers torch==2.13.0"
             ) from None
         if not folder.is_dir():
             raise InputError(f"CLIP folder {folder} does not exist")
+        has_weights = (folder / WEIGHTS_FILE).is_file() or (folder / WEIGHTS_INDEX_FILE).is_file()
+        if not has_weights and any((folder / name).is_file() for name in PICKLED_WEIGHT_FILES):
+            raise InputError(
+                f"CLIP folder {folder} holds its weights only as pytorch_model.bin, a pickle, which is never "
+                "opened; convert it to model.safetensors (model.save_pretrained(folder, safe_serialization=True))"
+            )
         missing = []
         if not (folder / "config.json").is_file():
             missing.append("config.json")
-        if not any((folder / n).is_file() for n in _WEIGHT_FILES):
-            missing.append("model.safetensors")
+        if not has_weights:
+            missing.append(WEIGHTS_FILE)
         if not (
             (folder / "tokenizer.json").is_file()
             or all((folder / n).is_file() for n in ("vocab.json", "merges.txt"))
@@ -369,23 +416,22 @@ class ClipTextEncoder(_FrozenEncoder):
             missing.append("tokenizer.json (or vocab.json + merges.txt)")
         if missing:
             raise InputError(f"CLIP folder {folder} lacks {', '.join(missing)}")
+        config = _clip_text_config(transformers, folder)
+        model = transformers.CLIPTextModelWithProjection(config)
+        persistent = set(model.state_dict())
+        result = model.load_state_dict(_clip_text_weights(folder), strict=False)
+        absent = sorted(k for k in result.missing_keys if k in persistent)
+        if absent:
+            raise InputError(f"CLIP folder {folder} lacks text weights such as {absent[0]}")
         try:
-            model, info = transformers.CLIPTextModelWithProjection.from_pretrained(
-                folder, local_files_only=True, output_loading_info=True
-            )
             tokenizer = transformers.AutoTokenizer.from_pretrained(folder, local_files_only=True)
         except (OSError, ValueError, KeyError, TypeError) as e:
-            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            raise InputError(f"cannot load CLIP text encoder from {folder}: {first}") from None
-        if info.get("missing_keys"):
-            raise InputError(
-                f"CLIP folder {folder} lacks text weights such as {sorted(info['missing_keys'])[0]}"
-            )
-        self.model = model.float()
+            raise InputError(f"cannot load the CLIP tokenizer from {folder}: {one_line(e, 150)}") from None
+        self.model = model.float().eval()
         self.tokenizer = tokenizer
         self.normalize = normalize
-        self.dim: int = model.config.projection_dim
-        self.max_length = min(CLIP_MAX_TOKENS, model.config.max_position_embeddings)
+        self.dim: int = config.projection_dim
+        self.max_length = min(CLIP_MAX_TOKENS, config.max_position_embeddings)
         self._freeze()
 
     def _tokenize(self, texts: list[str]) -> dict[str, Any]:

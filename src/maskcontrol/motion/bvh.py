@@ -578,29 +578,30 @@ def _split_motion(text: str) -> tuple[str, str, str]:
     return text[: match.start()], "MOTION", text[match.end() :]
 
 
+def _header_value(pattern: str, text: str, source: str, missing: str) -> tuple[str, str]:
+    """The value a header line `pattern` captures at the start of `text`, and the text after that line."""
+    match = re.match(pattern, text, flags=re.IGNORECASE)
+    if match is None:
+        raise InputError(f"{source}: {missing}")
+    return match.group(1), text[match.end() :]
+
+
 def _parse_motion(motion: str, source: str) -> tuple[int, float, str]:
-    frames_match = re.match(r"\s*Frames:\s*(\S+)[ \t]*\r?\n", motion, flags=re.IGNORECASE)
-    if frames_match is None:
-        raise InputError(f"{source}: MOTION section has no 'Frames:' line")
+    frames_text, rest = _header_value(r"\s*Frames:\s*(\S+)[ \t]*\r?\n", motion, source,
+                                      "MOTION section has no 'Frames:' line")
     try:
-        frames = int(frames_match.group(1))
+        frames = int(frames_text)
     except ValueError:
-        raise InputError(
-            f"{source}: 'Frames:' must be a whole number, got {frames_match.group(1)[:40]!r}"
-        ) from None
-    rest = motion[frames_match.end() :]
-    time_match = re.match(r"\s*Frame\s+Time:\s*(\S+)[ \t]*(\r?\n|$)", rest, flags=re.IGNORECASE)
-    if time_match is None:
-        raise InputError(f"{source}: MOTION section has no 'Frame Time:' line after 'Frames:'")
+        raise InputError(f"{source}: 'Frames:' must be a whole number, got {frames_text[:40]!r}") from None
+    time_text, rest = _header_value(r"\s*Frame\s+Time:\s*(\S+)[ \t]*(?:\r?\n|$)", rest, source,
+                                    "MOTION section has no 'Frame Time:' line after 'Frames:'")
     try:
-        frame_time = float(time_match.group(1))
+        frame_time = float(time_text)
     except ValueError:
         frame_time = float("nan")
     if not (math.isfinite(frame_time) and frame_time > 0):
-        raise InputError(
-            f"{source}: 'Frame Time:' must be a positive number of seconds, got {time_match.group(1)[:40]!r}"
-        )
-    return frames, frame_time, rest[time_match.end() :]
+        raise InputError(f"{source}: 'Frame Time:' must be a positive number of seconds, got {time_text[:40]!r}")
+    return frames, frame_time, rest
 
 
 def bvh_forward_kinematics(data: BvhData) -> np.ndarray:
