@@ -93,7 +93,8 @@ def test_parse_points_accepts_table_values():
     assert points == [CanvasPoint(0, 0.5, 1.0, 0.9, None), CanvasPoint(sk.RIGHT_WRIST, 0.0, 0.3, 1.2, 10)]
     assert parse_points({"headers": COLUMNS, "data": rows}) == points
     assert parse_points(None) == [] and parse_points([]) == []
-    pandas = pytest.importorskip("pandas")
+    import pandas  # a dependency of gradio
+
     assert parse_points(pandas.DataFrame(rows, columns=COLUMNS).dropna(how="all")) == points
 
 

@@ -240,6 +240,7 @@ def _api_function(name: str):
     from maskcontrol.motion import io as motion_io
     from maskcontrol.generation import objectives
     from maskcontrol.generation import pipeline
+    from maskcontrol.generation import timeline
 
     functions = {
         "load_control": control.load_control,
@@ -250,10 +251,8 @@ def _api_function(name: str):
         "load_motion": motion_io.load_motion,
         "validate_texts": pipeline.validate_texts,
         "from_pretrained": pipeline.MaskControlPipeline.from_pretrained,
+        "load_timeline": timeline.load_timeline,
     }
-    if name == "load_timeline":
-        timeline = pytest.importorskip("maskcontrol.generation.timeline")
-        return timeline.load_timeline
     return functions[name]
 
 

@@ -18,6 +18,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from maskcontrol.generation import timeline
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.generation.control import ControlSignal, control_from_spec, control_to_spec
 from maskcontrol.errors import InputError
@@ -204,10 +205,6 @@ def test_objective_parser_raises_only_input_error(spec, length):
     assert loss.shape == (1,)
 
 
-try:
-    from maskcontrol.generation import timeline
-except ImportError:  # pragma: no cover - the timeline module is optional here
-    timeline = None
 PARTS = sorted(sk.BODY_PARTS)
 
 
@@ -245,8 +242,6 @@ timeline_specs = weighted(timeline_spec_like(), junk, 5)
 @FUZZ
 @given(spec=timeline_specs)
 def test_timeline_parser_raises_only_input_error(spec):
-    if timeline is None:
-        pytest.skip("maskcontrol.generation.timeline is not available")
     try:
         parsed = timeline.parse_timeline(spec)
     except InputError as error:
