@@ -9,17 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol.motion import skeleton as sk
+from maskcontrol.apps.cli import main
 from maskcontrol.errors import InputError
-from maskcontrol.eval.protocols import (
-    PROTOCOLS,
-    GeneratedBatch,
-    evaluate,
-    get_protocol,
-    ground_truth_generator,
-    validate_density,
-)
-from maskcontrol.eval.evaluator import Evaluator, EvaluatorConfig, WordVectorizer
+from maskcontrol.eval.evaluator import Evaluator, EvaluatorConfig
+from maskcontrol.eval.generators import GeneratedBatch, ground_truth_generator
+from maskcontrol.eval.loop import evaluate
+from maskcontrol.eval.protocols import PROTOCOLS, get_protocol, validate_density
+from maskcontrol.eval.word_vectors import WordVectorizer
+from maskcontrol.models.checkpoint import save_component
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import Normalizer
 
 LENGTHS = (48, 64, 80, 100, 120, 150, 60, 72, 88, 96, 140, 180)
@@ -49,7 +47,8 @@ def dataset_dir(tmp_path_factory, real_features):
         verb = verbs[i % len(verbs)]
         (root / "texts" / f"{name}.txt").write_text(
             f"a person {verb}s#a/DET person/NOUN {verb}/VERB#0.0#0.0\n"
-            f"someone {verb}s forward#someone/PRON {verb}/VERB forward/ADV#0.0#0.0\n")
+            f"someone {verb}s forward#someone/PRON {verb}/VERB forward/ADV#0.0#0.0\n"
+        )
         names.append(name)
     (root / "test.txt").write_text("\n".join(names) + "\n")
     normalizer = Normalizer.fit(real_features)
@@ -72,17 +71,38 @@ def tiny_evaluator(dataset_dir):
 
 def _run(protocol, dataset_dir, evaluator=None, **kw):
     kw.setdefault("progress", False)
-    return evaluate(None, protocol, dataset_dir, evaluator=evaluator,
-                    vectorizer=HashVectorizer() if evaluator is not None else None, **kw)
+    return evaluate(
+        None,
+        protocol,
+        dataset_dir,
+        evaluator=evaluator,
+        vectorizer=HashVectorizer() if evaluator is not None else None,
+        **kw,
+    )
 
 
 # ------------------------------------------------------------------------------------------------- protocols
 
 
 def test_registry_covers_every_protocol():
-    required = {"t2m", "pelvis", "left_foot", "right_foot", "head", "left_wrist", "right_wrist", "random",
-                "all", "cross", "all22", "tab5", "upper_body_edit", "hsi_head_height", "hsi_barrier",
-                "hsi_square"}
+    required = {
+        "t2m",
+        "pelvis",
+        "left_foot",
+        "right_foot",
+        "head",
+        "left_wrist",
+        "right_wrist",
+        "random",
+        "all",
+        "cross",
+        "all22",
+        "tab5",
+        "upper_body_edit",
+        "hsi_head_height",
+        "hsi_barrier",
+        "hsi_square",
+    }
     assert required <= set(PROTOCOLS)
     assert not PROTOCOLS["t2m"].controlled
     assert PROTOCOLS["pelvis"].joints == (sk.PELVIS,) and PROTOCOLS["pelvis"].density == "mixed"
@@ -103,7 +123,10 @@ def test_registry_covers_every_protocol():
     assert edit.joints == (sk.PELVIS, sk.LEFT_FOOT, sk.RIGHT_FOOT) and edit.density == "all"
     assert edit.table == "tab3"
     assert {PROTOCOLS[f"hsi_{t}"].hsi_task for t in ("head_height", "barrier", "square")} == {
-        "head_height", "barrier", "square"}
+        "head_height",
+        "barrier",
+        "square",
+    }
     assert all(PROTOCOLS[f"hsi_{t}"].table == "tab4" for t in ("head_height", "barrier", "square"))
 
 
@@ -114,7 +137,15 @@ def test_bad_protocol_and_density_names_raise_input_error(dataset_dir):
         with pytest.raises(InputError, match="density"):
             validate_density(bad)
     assert [validate_density(d) for d in ("1", "2", "5", "25%", "all", "mixed", "-1", "100%")] == [
-        "1", "2", "5", "25%", "all", "mixed", "mixed", "all"]
+        "1",
+        "2",
+        "5",
+        "25%",
+        "all",
+        "mixed",
+        "mixed",
+        "all",
+    ]
     with pytest.raises(InputError, match="density"):
         _run("pelvis", dataset_dir, density="half", generator=ground_truth_generator)
     with pytest.raises(InputError, match="joint-control"):
@@ -136,8 +167,15 @@ def test_real_row_has_zero_control_error_and_zero_fid(dataset_dir, tiny_evaluato
     # The oracle went through the same metric code: every number equals the real row's.
     for metric, values in real.values.items():
         assert np.allclose(values, oracle.values[metric], atol=1e-3), metric
-    assert set(real.values) >= {"r_precision_top1", "r_precision_top2", "r_precision_top3", "matching_score",
-                                "diversity", "foot_skating", "max_acceleration"}
+    assert set(real.values) >= {
+        "r_precision_top1",
+        "r_precision_top2",
+        "r_precision_top3",
+        "matching_score",
+        "diversity",
+        "foot_skating",
+        "max_acceleration",
+    }
 
 
 def test_offset_stub_gives_the_offset_as_average_error(dataset_dir):
@@ -145,6 +183,7 @@ def test_offset_stub_gives_the_offset_as_average_error(dataset_dir):
         def generate(request):
             joints = request.reference_joints + np.asarray(offset, np.float32)
             return GeneratedBatch(request.reference_features, joints)
+
         return generate
 
     small = _run("random", dataset_dir, repeats=2, generator=shifted([0.03, 0.0, 0.04]))
@@ -164,6 +203,7 @@ def _recording(records):
     def generate(request):
         records.append(request)
         return GeneratedBatch(request.reference_features, request.reference_joints)
+
     return generate
 
 
@@ -179,10 +219,18 @@ def test_joint_selections_and_densities(dataset_dir):
     assert len(combos) > 1
     seen.clear()
     _run("random", dataset_dir, repeats=1, generator=_recording(seen))
-    assert all(len(c.controlled_joints()) == 1 and c.controlled_joints()[0] in standard
-               for r in seen for c in r.control)
-    for density, count in (("1", lambda n: 1), ("2", lambda n: 2), ("5", lambda n: 5),
-                           ("25%", lambda n: n // 4), ("all", lambda n: n)):
+    assert all(
+        len(c.controlled_joints()) == 1 and c.controlled_joints()[0] in standard
+        for r in seen
+        for c in r.control
+    )
+    for density, count in (
+        ("1", lambda n: 1),
+        ("2", lambda n: 2),
+        ("5", lambda n: 5),
+        ("25%", lambda n: n // 4),
+        ("all", lambda n: n),
+    ):
         seen.clear()
         _run("all", dataset_dir, repeats=1, density=density, generator=_recording(seen))
         for request in seen:
@@ -194,18 +242,30 @@ def test_joint_selections_and_densities(dataset_dir):
                 assert np.array_equal(control.targets[control.mask], gt[control.mask])
     seen.clear()
     _run("upper_body_edit", dataset_dir, repeats=1, generator=_recording(seen))
-    assert all(c.controlled_joints() == [sk.PELVIS, sk.LEFT_FOOT, sk.RIGHT_FOOT] and c.mask.any(-1).all()
-               for r in seen for c in r.control)
+    assert all(
+        c.controlled_joints() == [sk.PELVIS, sk.LEFT_FOOT, sk.RIGHT_FOOT] and c.mask.any(-1).all()
+        for r in seen
+        for c in r.control
+    )
 
 
 def test_tab5_variants_get_their_switches(dataset_dir):
     seen = []
     result = _run("tab5", dataset_dir, repeats=1, limit=5, schedule="fast", generator=_recording(seen))
-    assert [r.name for r in result.rows] == ["Real", "No Control", "w/o Logits Regularizer",
-                                             "w/o Logits Optimization", "Full model"]
+    assert [r.name for r in result.rows] == [
+        "Real",
+        "No Control",
+        "w/o Logits Regularizer",
+        "w/o Logits Optimization",
+        "Full model",
+    ]
     switches = [(r.control is not None, r.use_control_branch, r.schedule) for r in seen]
-    assert switches == [(False, True, "fast"), (True, False, "fast"), (True, True, "none"),
-                        (True, True, "fast")]
+    assert switches == [
+        (False, True, "fast"),
+        (True, False, "fast"),
+        (True, True, "none"),
+        (True, True, "fast"),
+    ]
     assert len({r.seed for r in seen}) == 1  # the variants are paired: same data, masks and seed
     assert "No Control" in result.to_markdown()
 
@@ -236,50 +296,85 @@ def test_head_height_objective_uses_gt_heights(dataset_dir, tiny_evaluator):
     for row in result.rows:
         assert row.values["constraint_error"] == [0.0] and row.values["unsuccessful_rate"] == [0.0]
     header = result.to_markdown().splitlines()[4]
-    assert header == ("| Method | Foot skate ↓ | Max acc ↓ | Constraint err ↓ | Unsuccessful ↓ | FID ↓ | "
-                      "Diversity → | R-prec top-3 ↑ |")
+    assert header == (
+        "| Method | Foot skate ↓ | Max acc ↓ | Constraint err ↓ | Unsuccessful ↓ | FID ↓ | "
+        "Diversity → | R-prec top-3 ↑ |"
+    )
 
 
 # ------------------------------------------------------------------------------------------- the tiny model
 
 
 def test_loop_on_the_tiny_model(tiny_pipeline, dataset_dir, tiny_evaluator, tmp_path):
-    result = evaluate(tiny_pipeline, "pelvis", dataset_dir, repeats=2, limit=4, schedule="none",
-                      evaluator=tiny_evaluator, vectorizer=HashVectorizer(), progress=False)
+    result = evaluate(
+        tiny_pipeline,
+        "pelvis",
+        dataset_dir,
+        repeats=2,
+        limit=4,
+        schedule="none",
+        evaluator=tiny_evaluator,
+        vectorizer=HashVectorizer(),
+        progress=False,
+    )
     assert result.settings["samples"] == 4 and result.repeats == 2
     for row in result.rows:
         summary = row.summary()
-        assert set(summary) >= {"fid", "r_precision_top3", "diversity", "foot_skating", "avg_err",
-                                "traj_fail_50cm", "loc_fail_50cm", "traj_fail_20cm", "max_acceleration"}
+        assert set(summary) >= {
+            "fid",
+            "r_precision_top3",
+            "diversity",
+            "foot_skating",
+            "avg_err",
+            "traj_fail_50cm",
+            "loc_fail_50cm",
+            "traj_fail_20cm",
+            "max_acceleration",
+        }
         assert all(len(v) == 2 for v in row.values.values())
         assert all(len(pair) == 2 for pair in summary.values())  # (mean, 95% CI)
     assert result.row("MaskControl").mean("avg_err") > 0
     lines = result.to_markdown().splitlines()
-    assert lines[4] == ("| Method | Joint | R-prec top-3 ↑ | FID ↓ | Diversity → | Foot skating ↓ | "
-                        "Traj err (50cm) % ↓ | Loc err (50cm) % ↓ | Avg err (cm) ↓ |")
+    assert lines[4] == (
+        "| Method | Joint | R-prec top-3 ↑ | FID ↓ | Diversity → | Foot skating ↓ | "
+        "Traj err (50cm) % ↓ | Loc err (50cm) % ↓ | Avg err (cm) ↓ |"
+    )
     assert lines[6].startswith("| Real | - | ") and lines[7].startswith("| MaskControl | Pelvis | ")
     assert " ± " in lines[7]
     data = json.loads(result.to_json(tmp_path / "r.json").read_text())
     assert {"protocol", "rows", "settings", "seeds", "timings", "machine", "units"} <= set(data)
     assert data["rows"][1]["metrics"]["avg_err"]["ci95"] >= 0 and data["timings"]["total_s"] > 0
 
-    t2m = evaluate(tiny_pipeline, "t2m", dataset_dir, repeats=1, limit=3, evaluator=tiny_evaluator,
-                   vectorizer=HashVectorizer(), progress=False)
+    t2m = evaluate(
+        tiny_pipeline,
+        "t2m",
+        dataset_dir,
+        repeats=1,
+        limit=3,
+        evaluator=tiny_evaluator,
+        vectorizer=HashVectorizer(),
+        progress=False,
+    )
     assert "avg_err" not in t2m.row("MaskControl").values and "fid" in t2m.row("MaskControl").values
     assert "| MaskControl | - | " in t2m.to_markdown()
 
     square = replace(get_protocol("hsi_square"), frames=48, num_prompts=2)
     hsi = evaluate(tiny_pipeline, square, None, schedule="none", progress=False)
     assert [r.name for r in hsi.rows] == ["Unconstrained", "MaskControl"]  # prompts: no ground-truth row
-    assert set(hsi.row("MaskControl").values) == {"foot_skating", "max_acceleration", "constraint_error",
-                                                  "unsuccessful_rate"}
+    assert set(hsi.row("MaskControl").values) == {
+        "foot_skating",
+        "max_acceleration",
+        "constraint_error",
+        "unsuccessful_rate",
+    }
 
 
 def test_logits_optimisation_lowers_the_control_error(tiny_pipeline, dataset_dir):
     tab5 = get_protocol("tab5")
     two_rows = replace(tab5, variants=(tab5.variants[0], tab5.variants[-1]))  # No Control, Full model
-    result = evaluate(tiny_pipeline, two_rows, dataset_dir, repeats=1, limit=2, density="5", schedule="fast",
-                      progress=False)
+    result = evaluate(
+        tiny_pipeline, two_rows, dataset_dir, repeats=1, limit=2, density="5", schedule="fast", progress=False
+    )
     free, full = result.row("No Control").mean("avg_err"), result.row("Full model").mean("avg_err")
     assert full < 0.5 * free
 
@@ -288,17 +383,37 @@ def test_logits_optimisation_lowers_the_control_error(tiny_pipeline, dataset_dir
 
 
 def test_cli_end_to_end(tmp_path, tiny_model_dir, dataset_dir, capsys):
-    from maskcontrol.models.checkpoint import save_component
-    from maskcontrol.apps.cli import main
-
     model = tmp_path / "model"
     shutil.copytree(tiny_model_dir, model)
     evaluator = _tiny_evaluator(dataset_dir, word_dim=384)  # the CLI reads words with MiniLM's table
     save_component(evaluator, evaluator.config, model / "evaluator")
     out, md = tmp_path / "r.json", tmp_path / "t.md"
-    code = main(["evaluate", "--protocol", "pelvis", "--data", str(dataset_dir), "--model", str(model),
-                 "--limit", "3", "--repeats", "2", "--schedule", "none", "--density", "5", "--out", str(out),
-                 "--markdown", str(md), "--no-progress", "--seed", "1"])
+    code = main(
+        [
+            "evaluate",
+            "--protocol",
+            "pelvis",
+            "--data",
+            str(dataset_dir),
+            "--model",
+            str(model),
+            "--limit",
+            "3",
+            "--repeats",
+            "2",
+            "--schedule",
+            "none",
+            "--density",
+            "5",
+            "--out",
+            str(out),
+            "--markdown",
+            str(md),
+            "--no-progress",
+            "--seed",
+            "1",
+        ]
+    )
     assert code == 0
     data = json.loads(out.read_text())
     assert data["settings"]["samples"] == 3 and data["settings"]["density"] == "5"
@@ -306,8 +421,12 @@ def test_cli_end_to_end(tmp_path, tiny_model_dir, dataset_dir, capsys):
     assert [r["name"] for r in data["rows"]] == ["Real", "MaskControl"]
     assert "| MaskControl | Pelvis |" in md.read_text()
     assert "| MaskControl | Pelvis |" in capsys.readouterr().out
-    for bad in (["--protocol", "nope"], ["--protocol", "pelvis", "--density", "7%"],
-                ["--protocol", "pelvis", "--repeats", "x"], ["--protocol", "pelvis", "--schedule", "slow"]):
+    for bad in (
+        ["--protocol", "nope"],
+        ["--protocol", "pelvis", "--density", "7%"],
+        ["--protocol", "pelvis", "--repeats", "x"],
+        ["--protocol", "pelvis", "--schedule", "slow"],
+    ):
         args = ["evaluate", *bad, "--data", str(dataset_dir), "--model", str(model), "--no-progress"]
         assert main(args) == 2
         err = capsys.readouterr().err
@@ -316,10 +435,15 @@ def test_cli_end_to_end(tmp_path, tiny_model_dir, dataset_dir, capsys):
 
 def test_multimodality_when_asked(dataset_dir, tiny_evaluator):
     calls = []
-    result = _run("t2m", dataset_dir, tiny_evaluator, repeats=1, multimodality=True,
-                  generator=_recording(calls))
+    result = _run(
+        "t2m", dataset_dir, tiny_evaluator, repeats=1, multimodality=True, generator=_recording(calls)
+    )
     assert result.row("MaskControl").values["multimodality"] == [0.0]  # the oracle repeats itself
     assert "multimodality" not in result.row("Real").values
     assert len(calls) == 1 + 30 and len({r.seed for r in calls}) == 31
-    assert "multimodality" not in _run("t2m", dataset_dir, tiny_evaluator, repeats=1,
-                                       generator=ground_truth_generator).row("MaskControl").values
+    assert (
+        "multimodality"
+        not in _run("t2m", dataset_dir, tiny_evaluator, repeats=1, generator=ground_truth_generator)
+        .row("MaskControl")
+        .values
+    )

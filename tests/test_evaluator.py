@@ -10,28 +10,28 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tokenizers import Tokenizer
 from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence
 from torch.utils.data import default_collate
 
-from maskcontrol.motion import skeleton as sk
-from maskcontrol.models.checkpoint import load_component, save_component
 from maskcontrol.errors import InputError
-from maskcontrol.eval.evaluator import (
+from maskcontrol.eval.evaluator import Evaluator, EvaluatorConfig, contrastive_loss
+from maskcontrol.eval.evaluator_loading import load_official_evaluator
+from maskcontrol.eval.evaluator_training import EvaluatorTask, evaluator_stage
+from maskcontrol.eval.metrics import r_precision
+from maskcontrol.eval.word_vectors import (
     POS_ENUMERATOR,
-    Evaluator,
-    EvaluatorConfig,
-    EvaluatorTask,
     GloveVectorizer,
     MiniLMWordVectorizer,
     WordVectorizer,
-    contrastive_loss,
     encode_captions,
-    load_official_evaluator,
     safe_unpickle,
 )
+from maskcontrol.models.checkpoint import load_component, save_component
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.feature_layout import FEATURE_DIM
-from maskcontrol.eval.metrics import r_precision
+from maskcontrol.training.loop import TrainConfig, fit
 
 WORD_DIM = 16
 
@@ -382,8 +382,6 @@ def test_evaluator_task_step_validate_and_save(tmp_path, minilm_words):
 
 
 def test_minilm_word_vectors_and_caption_encoding(minilm_words):
-    from tokenizers import Tokenizer
-
     v = minilm_words
     assert v.dim == 384
     table, tok = v._table, v._tokenizer
@@ -446,11 +444,26 @@ def test_restricted_unpickler_refuses_globals(tmp_path):
 
 
 def test_evaluator_task_runs_in_the_training_loop(tmp_path, minilm_words):
-    from maskcontrol.training.loop import TrainConfig, fit
-
     root = _write_dataset(tmp_path / "data")
     task = EvaluatorTask(root, EvaluatorConfig.tiny(), vectorizer=minilm_words)
     config = TrainConfig(steps=2, batch_size=3, warmup_steps=0, log_every=1, eval_every=0, save_every=2)
     metrics = fit(task, config, tmp_path / "out")
     assert list(metrics)[0] == "r_precision_top3"
     assert load_component(Evaluator, tmp_path / "out").config == task.config
+
+
+def test_evaluator_stage_maps_the_preset_names(tmp_path):
+    root = _write_dataset(tmp_path / "data")
+    default_words = EvaluatorConfig().word_dim
+    expected = {
+        "tiny": EvaluatorConfig.tiny(),
+        "small": EvaluatorConfig.small(),
+        "paper": EvaluatorConfig.paper(word_dim=default_words),
+    }
+    for name, config in expected.items():
+        task = evaluator_stage(root, name)
+        assert isinstance(task, EvaluatorTask) and task.config == config
+    assert evaluator_stage(root, "paper").config.word_dim == 384  # MiniLM words, the official sizes
+    assert EvaluatorConfig.small().text_hidden == 256 and EvaluatorConfig.tiny().coemb_dim == 16
+    with pytest.raises(InputError, match="preset"):
+        evaluator_stage(root, "huge")

@@ -7,7 +7,7 @@ import sys
 import time
 
 from maskcontrol.generation import guidance
-from maskcontrol.eval.protocols import run_evaluation
+from maskcontrol.eval.loop import run_evaluation
 
 if len(sys.argv) != 7:
     raise SystemExit(__doc__)

@@ -111,26 +111,27 @@ def case_mask(case: BenchCase, length: int, frames: int, generator: torch.Genera
     return mask
 
 
-def parse_cases(names: str | Sequence[str] | None) -> list[BenchCase]:
+def _known_names(
+    names: str | Sequence[str] | None, default: Sequence[str], known: Sequence[str] | dict, what: str
+) -> list[str]:
+    """`names` (a comma-separated string or a list; None: `default`), each one of `known`; InputError naming
+    `what` for an unknown name or an empty list."""
     if names is None:
-        names = DEFAULT_CASES
+        names = default
     if isinstance(names, str):
         names = [n.strip() for n in names.split(",") if n.strip()]
-    unknown = [n for n in names if n not in CASES]
+    unknown = [n for n in names if n not in known]
     if unknown or not names:
-        raise InputError(f"unknown bench case(s) {unknown or names}; choose from {', '.join(CASES)}")
-    return [CASES[n] for n in names]
+        raise InputError(f"unknown {what} {unknown or names}; choose from {', '.join(known)}")
+    return list(names)
+
+
+def parse_cases(names: str | Sequence[str] | None) -> list[BenchCase]:
+    return [CASES[n] for n in _known_names(names, DEFAULT_CASES, CASES, "bench case(s)")]
 
 
 def parse_schedules(names: str | Sequence[str] | None) -> list[str]:
-    if names is None:
-        names = DEFAULT_SCHEDULES
-    if isinstance(names, str):
-        names = [n.strip() for n in names.split(",") if n.strip()]
-    unknown = [n for n in names if n not in SCHEDULES]
-    if unknown or not names:
-        raise InputError(f"unknown schedule(s) {unknown or names}; choose from {', '.join(SCHEDULES)}")
-    return list(dict.fromkeys(names))
+    return list(dict.fromkeys(_known_names(names, DEFAULT_SCHEDULES, SCHEDULES, "schedule(s)")))
 
 
 def parse_batch_sizes(text: str | Sequence[int] | None) -> list[int]:
