@@ -73,7 +73,7 @@ def test_round_trip_through_gimbal_lock(tmp_path):
     """Arms pointing straight forward from the collars are a 90-degree turn about Y: ZYX gimbal lock."""
     rest = np.zeros((sk.NUM_JOINTS, 3))
     for j in range(1, sk.NUM_JOINTS):
-        rest[j] = rest[sk.PARENTS[j]] + bvh._TPOSE_DIRECTIONS[j] * sk.BONE_LENGTHS[j]
+        rest[j] = rest[sk.PARENTS[j]] + bvh.TPOSE_DIRECTIONS[j] * sk.BONE_LENGTHS[j]
     pose = rest.copy()
     for shoulder, elbow, wrist in ((16, 18, 20), (17, 19, 21)):
         pose[elbow] = pose[shoulder] + [0, 0, sk.BONE_LENGTHS[elbow]]

@@ -107,22 +107,22 @@ MIXAMO_BVH_NAMES: tuple[str, ...] = (
 BVH_NAME_SETS: dict[str, tuple[str, ...]] = {"smpl": SMPL_BVH_NAMES, "mixamo": MIXAMO_BVH_NAMES}
 
 # Rest pose of the export: a T-pose facing +Z (arms along +-X, legs down, spine and head up, feet forward).
-_TPOSE_DIRECTIONS = sk.RAW_OFFSETS.copy()
-_TPOSE_DIRECTIONS[[sk.LEFT_SHOULDER, sk.LEFT_ELBOW, sk.LEFT_WRIST]] = (1.0, 0.0, 0.0)
-_TPOSE_DIRECTIONS[[sk.RIGHT_SHOULDER, sk.RIGHT_ELBOW, sk.RIGHT_WRIST]] = (-1.0, 0.0, 0.0)
-_TPOSE_DIRECTIONS[sk.HEAD] = (0.0, 1.0, 0.0)
+TPOSE_DIRECTIONS = sk.RAW_OFFSETS.copy()
+TPOSE_DIRECTIONS[[sk.LEFT_SHOULDER, sk.LEFT_ELBOW, sk.LEFT_WRIST]] = (1.0, 0.0, 0.0)
+TPOSE_DIRECTIONS[[sk.RIGHT_SHOULDER, sk.RIGHT_ELBOW, sk.RIGHT_WRIST]] = (-1.0, 0.0, 0.0)
+TPOSE_DIRECTIONS[sk.HEAD] = (0.0, 1.0, 0.0)
 # End Site offsets of the leaves, in the leaf's own frame (metres): top of the head, toe tips, hands.
-_END_SITES: dict[int, tuple[float, float, float]] = {
+END_SITES: dict[int, tuple[float, float, float]] = {
     sk.HEAD: (0.0, 0.10, 0.0),
     sk.LEFT_FOOT: (0.0, 0.0, 0.05),
     sk.RIGHT_FOOT: (0.0, 0.0, 0.05),
     sk.LEFT_WRIST: (0.08, 0.0, 0.0),
     sk.RIGHT_WRIST: (-0.08, 0.0, 0.0),
 }
-_CHILDREN: tuple[tuple[int, ...], ...] = tuple(
+CHILDREN: tuple[tuple[int, ...], ...] = tuple(
     tuple(c for c in range(sk.NUM_JOINTS) if sk.PARENTS[c] == j) for j in range(sk.NUM_JOINTS)
 )
-_BRANCHING = tuple(j for j in range(sk.NUM_JOINTS) if len(_CHILDREN[j]) > 1)  # (pelvis, spine3)
+_BRANCHING = tuple(j for j in range(sk.NUM_JOINTS) if len(CHILDREN[j]) > 1)  # (pelvis, spine3)
 _HELPER_TOLERANCE = 1e-4  # metres: a branch whose least-squares fit misses a child by more gets helper joints
 
 
@@ -157,7 +157,7 @@ def resample_joints(joints: np.ndarray, fps_in: float, fps_out: float = sk.FPS) 
 
 
 @dataclass(frozen=True)
-class _ExportJoint:
+class ExportJoint:
     """One joint of the exported hierarchy (a skeleton joint or a helper)."""
 
     name: str
@@ -167,7 +167,7 @@ class _ExportJoint:
     end_site: tuple[float, float, float] | None = None
 
 
-def _kabsch(rest: Tensor, posed: Tensor) -> Tensor:
+def kabsch(rest: Tensor, posed: Tensor) -> Tensor:
     """Rotation matrices (..., 3, 3) minimising sum_k |R rest_k - posed_k|^2; rest, posed (..., K, 3)."""
     covariance = rest.transpose(-1, -2) @ posed  # (..., 3, 3) = sum_k rest_k posed_k^T
     u, _, vh = torch.linalg.svd(covariance)
@@ -187,11 +187,11 @@ def _branch_rest_offsets(directions: Tensor, tpose: Tensor, lengths: Tensor, ite
     """
     reference = tpose.clone()
     for _ in range(iterations):
-        rotation = _kabsch(reference * lengths[:, None], directions * lengths[:, None])  # (T, 3, 3)
+        rotation = kabsch(reference * lengths[:, None], directions * lengths[:, None])  # (T, 3, 3)
         local = torch.einsum("tji,tkj->tki", rotation, directions)  # R^T u, (T, K, 3)
         reference = local.mean(0)
         reference = reference / reference.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    align = _kabsch(reference * lengths[:, None], tpose * lengths[:, None])  # (3, 3)
+    align = kabsch(reference * lengths[:, None], tpose * lengths[:, None])  # (3, 3)
     return (reference @ align.T) * lengths[:, None]
 
 
@@ -214,7 +214,7 @@ def solve_bvh_pose(
     bone_lengths: Literal["canonical", "motion"] = "canonical",
     helper_joints: Literal["auto", "never", "always"] = "auto",
     names: Sequence[str] = SMPL_BVH_NAMES,
-) -> tuple[list[_ExportJoint], Tensor, Tensor]:
+) -> tuple[list[ExportJoint], Tensor, Tensor]:
     """Inverse kinematics for BVH export.
 
     Args:
@@ -240,10 +240,10 @@ def solve_bvh_pose(
         raise InputError(f"helper_joints must be 'auto', 'never' or 'always', got {helper_joints!r}")
     if len(names) != sk.NUM_JOINTS:
         raise InputError(f"names must give {sk.NUM_JOINTS} joint names, got {len(names)}")
-    tpose = torch.as_tensor(_TPOSE_DIRECTIONS, dtype=torch.float64)
+    tpose = torch.as_tensor(TPOSE_DIRECTIONS, dtype=torch.float64)
     offsets = tpose * lengths[:, None]  # (22, 3) rest offsets, replaced below for children of branches
     for branch in _BRANCHING:
-        children = list(_CHILDREN[branch])
+        children = list(CHILDREN[branch])
         bones = positions[:, children] - positions[:, branch : branch + 1]  # (T, K, 3)
         directions = bones / bones.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         offsets[children] = _branch_rest_offsets(directions, tpose[children], lengths[children])
@@ -252,16 +252,16 @@ def solve_bvh_pose(
     world: dict[int, Tensor] = {}  # export index -> (T, 4) world rotation
     locals_: dict[int, Tensor] = {}
     rebuilt = [positions[:, sk.PELVIS]] + [None] * (sk.NUM_JOINTS - 1)  # positions as the BVH will give them
-    hierarchy: list[_ExportJoint] = []
+    hierarchy: list[ExportJoint] = []
     export_index: dict[int, int] = {}  # skeleton joint -> export index
     attach: dict[int, int] = {}  # skeleton joint -> export index of the joint whose rotation moves its offset
 
-    def add(joint: _ExportJoint) -> int:
+    def add(joint: ExportJoint) -> int:
         hierarchy.append(joint)
         return len(hierarchy) - 1
 
     export_index[sk.PELVIS] = add(
-        _ExportJoint(names[sk.PELVIS], -1, np.zeros(3), sk.PELVIS, _END_SITES.get(sk.PELVIS))
+        ExportJoint(names[sk.PELVIS], -1, np.zeros(3), sk.PELVIS, END_SITES.get(sk.PELVIS))
     )
     for joint in range(sk.NUM_JOINTS):
         index = export_index[joint]
@@ -270,7 +270,7 @@ def solve_bvh_pose(
             rebuilt[joint] = rebuilt[sk.PARENTS[joint]] + qrot(
                 world[attach[joint]], offsets[joint].expand(frames, 3)
             )
-        children = _CHILDREN[joint]
+        children = CHILDREN[joint]
         use_helpers = False
         if not children:
             rotation = parent_world
@@ -286,7 +286,7 @@ def solve_bvh_pose(
             target = (
                 target / target.norm(dim=-1, keepdim=True).clamp_min(1e-12) * lengths[list(children), None]
             )
-            rotation = matrix_to_quat(_kabsch(rest, target))
+            rotation = matrix_to_quat(kabsch(rest, target))
             fitted = qrot(rotation[:, None].expand(-1, len(children), -1), rest)
             miss = float((fitted - target).norm(dim=-1).max())
             use_helpers = helper_joints == "always" or (helper_joints == "auto" and miss > _HELPER_TOLERANCE)
@@ -297,15 +297,15 @@ def solve_bvh_pose(
                 target = positions[:, child] - rebuilt[joint]
                 offset = offsets[child].expand(frames, 3)
                 helper_world = qmul(qbetween(qrot(rotation, offset), target), rotation)
-                helper = add(_ExportJoint(f"{names[child]}_Branch", index, np.zeros(3), None))
+                helper = add(ExportJoint(f"{names[child]}_Branch", index, np.zeros(3), None))
                 world[helper] = helper_world
                 locals_[helper] = qmul(qinv(rotation), helper_world)
                 attach[child] = helper
             else:
                 attach[child] = index
             export_index[child] = add(
-                _ExportJoint(
-                    names[child], attach[child], offsets[child].numpy().copy(), child, _END_SITES.get(child)
+                ExportJoint(
+                    names[child], attach[child], offsets[child].numpy().copy(), child, END_SITES.get(child)
                 )
             )
     # Children were appended right after their parent was solved, so `hierarchy` is parent-before-child; the
@@ -363,10 +363,26 @@ def format_bvh(
         raise InputError(
             f"joint names must be unique, non-empty and without spaces or braces: {bad or name_list}"
         )
-    channels = _rotation_channels(rotation_order)
     hierarchy, local_quats, root = solve_bvh_pose(
         joints, bone_lengths=bone_lengths, helper_joints=helper_joints, names=list(name_list)
     )
+    return format_bvh_hierarchy(hierarchy, local_quats, root, rate, units=units, rotation_order=rotation_order)
+
+
+def format_bvh_hierarchy(
+    hierarchy: Sequence[ExportJoint],
+    local_quats: Tensor,
+    root: Tensor,
+    fps: float,
+    *,
+    units: Units = "m",
+    rotation_order: str = "ZYX",
+) -> str:
+    """BVH text of a posed hierarchy: joints in parent-before-child order, their local rotations (T, H, 4) and
+    the root position (T, 3) in metres; the one writer of every BVH file."""
+    if units not in UNIT_SCALE:
+        raise InputError(f"units must be one of {', '.join(UNIT_SCALE)}, got {units!r}")
+    channels = _rotation_channels(rotation_order)
     scale = UNIT_SCALE[units]
     euler = torch.rad2deg(quat_to_euler(local_quats, rotation_order.upper())).numpy()  # (T, H, 3)
     euler = np.unwrap(euler, period=360.0, axis=0)  # continuous angles for interpolating viewers
@@ -403,7 +419,7 @@ def format_bvh(
 
     emit(0, 0)
     frames = root.shape[0]
-    lines += ["MOTION", f"Frames: {frames}", f"Frame Time: {1.0 / rate:.8f}"]
+    lines += ["MOTION", f"Frames: {frames}", f"Frame Time: {1.0 / fps:.8f}"]
     values = np.concatenate(
         [root.numpy() * scale, euler[:, order].reshape(frames, -1)], axis=1
     )  # (T, 3 + 3H)
@@ -710,7 +726,7 @@ def map_bvh_joints(bvh_joints: Sequence[BvhJoint], source: str = "BVH") -> list[
     return [found[j] for j in range(sk.NUM_JOINTS)]
 
 
-def _detect_scale(joints: np.ndarray) -> float:
+def detect_scale(joints: np.ndarray) -> float:
     """Metres per file unit, from the mean leg length (thigh + shin) over the clip: m, cm or mm."""
     legs = []
     for hip, knee, ankle in (
@@ -729,7 +745,7 @@ def _detect_scale(joints: np.ndarray) -> float:
     return 0.001
 
 
-def _rest_up_axis(data: BvhData, mapping: list[int]) -> str:
+def rest_up_axis(data: BvhData, mapping: list[int]) -> str:
     """'y' or 'z': the axis along which the head sits above the ankles in the hierarchy's rest pose."""
     rest = np.zeros((len(data.joints), 3))
     for index, joint in enumerate(data.joints):
@@ -768,13 +784,13 @@ def read_bvh(
     mapping = map_bvh_joints(data.joints, source=str(path))
     positions = bvh_forward_kinematics(data)[:, mapping]  # (N, 22, 3) file units
     if units == "auto":
-        scale = _detect_scale(positions)
+        scale = detect_scale(positions)
     elif units in UNIT_SCALE:
         scale = 1.0 / UNIT_SCALE[units]
     else:
         raise InputError(f"units must be 'auto', 'm', 'cm' or 'mm', got {units!r}")
     positions = positions * scale
-    axis = _rest_up_axis(data, mapping) if up_axis == "auto" else up_axis
+    axis = rest_up_axis(data, mapping) if up_axis == "auto" else up_axis
     if axis == "z":
         positions = np.stack([positions[..., 0], positions[..., 2], -positions[..., 1]], axis=-1)
     elif axis != "y":
