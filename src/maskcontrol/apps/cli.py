@@ -64,16 +64,20 @@ def cmd_demo(args: argparse.Namespace) -> None:
 def cmd_train(args: argparse.Namespace) -> None:
     import torch
 
-    from maskcontrol.training.stages import STAGE_DEFAULTS, build_stage, parse_joint_list
+    from maskcontrol.eval.evaluator_training import evaluator_stage
     from maskcontrol.training.loop import TrainConfig, fit, init_distributed
+    from maskcontrol.training.stages import STAGE_DEFAULTS, build_stage, parse_joint_list
 
     env = init_distributed(args.device)
     torch.manual_seed(args.seed)  # the initial weights (torch seeds each process at random otherwise)
-    task = build_stage(
-        args.stage, Path(args.data), Path(args.model), preset_name=args.preset, text_encoder=args.text_encoder,
-        control_mode=args.mode, control_joints=parse_joint_list(args.joints), logits_weight=args.logits_weight,
-        motion_weight=args.motion_weight, loss_on=args.loss_on,
-    )
+    if args.stage == "evaluator":  # the evaluator is the evaluation layer's model, trained by the same loop
+        task = evaluator_stage(Path(args.data), args.preset)
+    else:
+        task = build_stage(
+            args.stage, Path(args.data), Path(args.model), preset_name=args.preset,
+            text_encoder=args.text_encoder, control_mode=args.mode, control_joints=parse_joint_list(args.joints),
+            logits_weight=args.logits_weight, motion_weight=args.motion_weight, loss_on=args.loss_on,
+        )
     if args.init_from:
         if args.resume:
             raise InputError("--init-from starts a new run; it cannot be combined with --resume")
@@ -105,7 +109,7 @@ def cmd_generate(args: argparse.Namespace) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> None:
-    from maskcontrol.eval.protocols import run_evaluation
+    from maskcontrol.eval.loop import run_evaluation
 
     result = run_evaluation(
         args.protocol, args.data, model_dir=args.model, repeats=args.repeats, density=args.density,

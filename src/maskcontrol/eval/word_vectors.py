@@ -41,7 +41,7 @@ from tokenizers import Tokenizer
 from torch import Tensor
 
 from maskcontrol.errors import InputError
-from maskcontrol.models.text_encoders import _default_minilm_path
+from maskcontrol.models.text_encoders import default_minilm_path
 
 __all__ = [
     "NUM_POS",
@@ -245,7 +245,7 @@ class MiniLMWordVectorizer(WordVectorizer):
     _SPECIAL = {SOS: "[CLS]", EOS: "[SEP]", UNK: "[UNK]"}
 
     def __init__(self, path: str | os.PathLike | None = None) -> None:
-        folder = _default_minilm_path() if path is None else Path(path)
+        folder = default_minilm_path() if path is None else Path(path)
         for name in ("tokenizer.json", "model.safetensors"):
             if not (folder / name).is_file():
                 raise InputError(f"MiniLM folder {folder} lacks {name}")
