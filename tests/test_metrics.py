@@ -273,14 +273,14 @@ def test_overhead_barrier_task():
     x = np.zeros((1, t, sk.NUM_JOINTS, 3))
     x[0, :, sk.HEAD, 1] = 1.6
     x[0, n // 2, sk.HEAD, 1] = 0.4  # ducks under the bar
-    assert M.hsi_constraint_error("overhead_barrier", x, [n])[0] == pytest.approx(0.0)
+    assert M.hsi_constraint_error("barrier", x, [n])[0] == pytest.approx(0.0)
     x[0, n - 1, sk.HEAD, 1] = 1.2  # 0.3 too low at the end
     x[0, n // 2, sk.HEAD, 1] = 0.7  # 0.2 too high under the bar
     x[0, n // 2, sk.LEFT_FOOT, 1] = 0.1  # a foot 10 cm off the floor
     expected = ((0.3 + 0.2) / 3 + 0.1 / 2) / 2
-    assert M.hsi_constraint_error("overhead_barrier", x, [n])[0] == pytest.approx(expected)
-    assert M.hsi_metrics("overhead_barrier", x, [n]) == {"constraint_error": pytest.approx(expected),
-                                                         "unsuccessful_rate": 1.0}
+    assert M.hsi_constraint_error("barrier", x, [n])[0] == pytest.approx(expected)
+    assert M.hsi_metrics("barrier", x, [n]) == {"constraint_error": pytest.approx(expected),
+                                                "unsuccessful_rate": 1.0}
 
 
 def test_square_task():

@@ -24,6 +24,7 @@ import torch
 from scipy import linalg
 
 from maskcontrol.errors import InputError
+from maskcontrol.generation.objectives.hsi import HSI_TASKS, measure_hsi
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.quality import ArrayLike, as_array, as_bool_array, as_joints, as_lengths
 
@@ -335,31 +336,21 @@ def max_acceleration(
 # HSI tasks (ProgMoGen, MaskControl Tab. 4)
 # ============================================================================================================
 
-HSI_TASKS = ("head_height", "overhead_barrier", "square")
-HEAD_HEIGHT_TOLERANCE = 0.05  # m; a head-height sample is unsuccessful if any keyframe is off by >= this
-BARRIER_HIGH = 1.5  # m; head above this at the first and last frames
-BARRIER_LOW = 0.5  # m; head below this at the middle frame
-SQUARE_HALF_SIZE = 1.0  # m; every joint inside |x| <= 1, |z| <= 1
-
-
-def _relu(x: np.ndarray) -> np.ndarray:
-    return np.maximum(x, 0.0)
-
-
-def _keyframes(n: np.ndarray) -> np.ndarray:
-    """(B, 3) frames {0, L//2, L-1} of each sample."""
-    return np.stack([np.zeros_like(n), n // 2, n - 1], axis=-1)
-
-
-def _head_height_errors(x: np.ndarray, n: np.ndarray, targets: ArrayLike | None) -> np.ndarray:
-    if targets is None:
-        raise InputError("the head_height task needs targets: (B, 3) head heights at frames 0, L//2, L-1")
-    goal = as_array(targets, "targets")
-    if goal.shape != (x.shape[0], 3):
-        raise InputError(f"head_height targets must have shape ({x.shape[0]}, 3), got {goal.shape}")
-    rows = np.arange(x.shape[0])[:, None]
-    heads = x[rows, _keyframes(n), sk.HEAD, 1]  # (B, 3)
-    return np.abs(heads - goal)  # (B, 3)
+def _hsi_measures(
+    task: str,
+    joints: ArrayLike,
+    lengths: ArrayLike | list | None,
+    targets: ArrayLike | None,
+    trim_to_length: bool,
+) -> dict[str, np.ndarray]:
+    """`generation.objectives.hsi.measure_hsi` (the one definition of the tasks) on float64 inputs."""
+    x = as_joints(joints, "joints")
+    n = as_lengths(lengths, x.shape[0], x.shape[1])
+    heights = None if targets is None else as_array(targets, "targets")
+    measured = measure_hsi(
+        task, torch.as_tensor(x), torch.as_tensor(n), heights=heights, trim_to_length=trim_to_length
+    )
+    return {key: value.numpy() for key, value in measured.items()}
 
 
 def hsi_constraint_error(
@@ -370,43 +361,12 @@ def hsi_constraint_error(
     *,
     trim_to_length: bool = False,
 ) -> np.ndarray:
-    """Per-sample constraint error (B,) of a ProgMoGen HSI task, metres; joints (B, T, 22, 3), L = lengths.
-
-    "head_height": mean over frames {0, L//2, L-1} of |y_head - target|; `targets` (B, 3) are the GT head
-        heights.
-    "overhead_barrier": (head + feet) / 2 with head = mean of relu(1.5 - y_head[0]), relu(1.5 - y_head[L-1]),
-        relu(y_head[L//2] - 0.5) and feet = mean over both feet of relu(y_foot[L//2]) (feet on the floor under
-        the bar).
-    "square": mean of relu(x - 1), relu(-1 - x), relu(z - 1), relu(-1 - z), each averaged over all joints and
-        frames. ProgMoGen averages over the full padded tensor (trim_to_length=False, the default); with
-        trim_to_length=True only frames < L count.
+    """Per-sample constraint error (B,) of a ProgMoGen HSI task (`HSI_TASKS`: head_height, barrier, square;
+    defined in `generation.objectives.hsi`), metres; joints (B, T, 22, 3), L = lengths, `targets` (B, 3) the
+    GT head heights of head_height at frames 0, L//2, L-1. "square" averages over the full padded tensor as
+    ProgMoGen does (trim_to_length=False, the default); with trim_to_length=True only frames < L count.
     """
-    x = as_joints(joints, "joints")
-    b, t = x.shape[:2]
-    n = as_lengths(lengths, b, t)
-    if task == "head_height":
-        return _head_height_errors(x, n, targets).mean(-1)
-    if task == "overhead_barrier":
-        rows = np.arange(b)
-        head = x[:, :, sk.HEAD, 1]  # (B, T)
-        head_term = (
-            _relu(BARRIER_HIGH - head[rows, 0])
-            + _relu(BARRIER_HIGH - head[rows, n - 1])
-            + _relu(head[rows, n // 2] - BARRIER_LOW)
-        ) / 3.0
-        feet_term = _relu(x[rows, n // 2][:, list(sk.FEET), 1]).mean(-1)  # (B,)
-        return (head_term + feet_term) / 2.0
-    if task == "square":
-        h = SQUARE_HALF_SIZE
-        xz = x[..., [0, 2]]  # (B, T, 22, 2)
-        terms = _relu(xz - h) + _relu(-h - xz)  # (B, T, 22, 2); at most one of each pair is non-zero
-        if trim_to_length:
-            valid = (np.arange(t)[None, :] < n[:, None])[..., None, None]
-            per_sample = (terms * valid).sum(axis=(1, 2)) / (n[:, None] * sk.NUM_JOINTS)  # (B, 2)
-        else:
-            per_sample = terms.mean(axis=(1, 2))  # (B, 2)
-        return per_sample.sum(-1) / 4.0  # mean of the four hinge terms
-    raise InputError(f"unknown HSI task {task!r}; choose one of {', '.join(HSI_TASKS)}")
+    return _hsi_measures(task, joints, lengths, targets, trim_to_length)["constraint_error"]
 
 
 def constraint_metrics(violations: ArrayLike, threshold: float = 0.0) -> dict[str, float]:
@@ -426,22 +386,16 @@ def hsi_metrics(
     *,
     trim_to_length: bool = False,
 ) -> dict[str, float]:
-    """Constraint error and unsuccessful rate of an HSI task.
-
-    constraint_error: mean over samples of `hsi_constraint_error`.
-    unsuccessful_rate: "head_height": fraction of samples with any keyframe error >= 0.05 m (ProgMoGen).
-    The other tasks have no success script in ProgMoGen; ours counts a sample unsuccessful when its hinge
-    error is > 0 (the constraint is violated somewhere), i.e. `constraint_metrics(errors, threshold=0)`.
-    """
-    errors = hsi_constraint_error(task, joints, lengths, targets, trim_to_length=trim_to_length)
-    if task == "head_height":
-        x = as_joints(joints, "joints")
-        per_key = _head_height_errors(x, as_lengths(lengths, x.shape[0], x.shape[1]), targets)
-        return {
-            "constraint_error": float(errors.mean()),
-            "unsuccessful_rate": float((per_key >= HEAD_HEIGHT_TOLERANCE).any(-1).mean()),
-        }
-    return constraint_metrics(errors, threshold=0.0)
+    """Constraint error (mean over samples of `hsi_constraint_error`) and unsuccessful rate of an HSI task:
+    head_height: any keyframe error >= 0.05 m (ProgMoGen); barrier, square: a hinge error > 0 (ProgMoGen has
+    no success script for them)."""
+    measured = _hsi_measures(task, joints, lengths, targets, trim_to_length)
+    if measured["constraint_error"].size == 0:
+        raise InputError("hsi_metrics needs at least one sample")
+    return {
+        "constraint_error": float(measured["constraint_error"].mean()),
+        "unsuccessful_rate": float(measured["unsuccessful"].mean()),
+    }
 
 
 # ============================================================================================================

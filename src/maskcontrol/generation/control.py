@@ -167,8 +167,20 @@ def control_from_spec(spec: dict, *, length: int | None = None, max_frames: int 
     targets = spec.get("targets")
     if not isinstance(targets, list):
         raise InputError("control spec 'targets' must be a list")
+    dense, weights = parse_targets(targets, length)
+    signal = ControlSignal.from_dense(dense, weights)
+    return signal
+
+
+def parse_targets(
+    targets: list, length: int, *, allow_zero_weight: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """The "targets" list of a control spec (see the module docstring) as dense float64 arrays: positions
+    (length, 22, 3), NaN where a joint is free, and weights (length, 22), 0 where free; frames must lie in
+    0..length-1 and a later target of the same (frame, joint) wins. Weights must be positive, or >= 0 with
+    `allow_zero_weight` (the `joint_targets` objective keeps a zero-weight target in its spec)."""
     dense = np.full((length, sk.NUM_JOINTS, 3), np.nan)
-    weights = np.zeros((length, sk.NUM_JOINTS), dtype=np.float32)
+    weights = np.zeros((length, sk.NUM_JOINTS))
     for i, target in enumerate(targets):
         where = f"targets[{i}]"
         if not isinstance(target, dict):
@@ -183,8 +195,8 @@ def control_from_spec(spec: dict, *, length: int | None = None, max_frames: int 
         except ValueError as error:
             raise InputError(f"{where}: {error}") from None
         weight = _number(target.get("weight", 1.0), f"{where}.weight")
-        if weight <= 0:
-            raise InputError(f"{where}.weight must be positive")
+        if weight < 0 or (weight == 0 and not allow_zero_weight):
+            raise InputError(f"{where}.weight must be {'>= 0' if allow_zero_weight else 'positive'}")
         if "frames" in target or "positions" in target:
             frames, positions = target.get("frames"), target.get("positions")
             if not isinstance(frames, list) or not isinstance(positions, list) or len(frames) != len(positions):
@@ -198,8 +210,7 @@ def control_from_spec(spec: dict, *, length: int | None = None, max_frames: int 
             frame = _frame(frame_value, length, f"{where}.frame")
             dense[frame, joint] = _position(position_value, f"{where}.position")
             weights[frame, joint] = weight
-    signal = ControlSignal.from_dense(dense, weights)
-    return signal
+    return dense, weights
 
 
 def load_control(path: str | Path, *, length: int | None = None, max_frames: int = sk.MAX_FRAMES) -> ControlSignal:
