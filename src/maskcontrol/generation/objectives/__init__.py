@@ -32,9 +32,10 @@ directory) and returns an objective calling `my_loss`; a spec entry {"type": "py
 code: such references must only ever come from the user's own trusted files and command line, never from an
 untrusted source (a web form, an uploaded spec, a shared link). `load_objective` refuses them by default.
 
-Modules: `base` (the protocol, tensor helpers, BaseObjective, WeightedSum), `values` (spec value parsers),
-`joint_targets`, `limits`, `goals`, `ground`, `obstacles`, `regions` (the library objectives by kind), `user`
-("module:function"), `specs` (spec files), `scene` (render overlays), `hsi` (ProgMoGen's HSI tasks).
+Modules: `base` (the protocol, BaseObjective, WeightedSum), `tensors` (the losses' tensor helpers), `values`
+(spec value parsers), `joint_targets`, `limits`, `goals`, `ground`, `obstacles`, `regions` (the library
+objectives by kind), `user` ("module:function"), `specs` (spec files), `scene` (render overlays), `hsi`
+(ProgMoGen's HSI tasks).
 """
 
 from maskcontrol.generation.objectives.base import BaseObjective, Objective, WeightedSum
