@@ -7,10 +7,10 @@ import pytest
 import torch
 from scipy.ndimage import uniform_filter1d
 
+from maskcontrol.errors import InputError
 from maskcontrol.eval import metrics as M
 from maskcontrol.motion import quality as Q
 from maskcontrol.motion import skeleton as sk
-from maskcontrol.errors import InputError
 
 # -------------------------------------------------------------------------------------------------------- FID
 
@@ -268,7 +268,7 @@ def test_head_height_task():
         M.hsi_constraint_error("head_height", x, [t, 21])
 
 
-def test_overhead_barrier_task():
+def test_barrier_task():
     t, n = 40, 30
     x = np.zeros((1, t, sk.NUM_JOINTS, 3))
     x[0, :, sk.HEAD, 1] = 1.6
@@ -279,8 +279,10 @@ def test_overhead_barrier_task():
     x[0, n // 2, sk.LEFT_FOOT, 1] = 0.1  # a foot 10 cm off the floor
     expected = ((0.3 + 0.2) / 3 + 0.1 / 2) / 2
     assert M.hsi_constraint_error("barrier", x, [n])[0] == pytest.approx(expected)
-    assert M.hsi_metrics("barrier", x, [n]) == {"constraint_error": pytest.approx(expected),
-                                                "unsuccessful_rate": 1.0}
+    assert M.hsi_metrics("barrier", x, [n]) == {
+        "constraint_error": pytest.approx(expected),
+        "unsuccessful_rate": 1.0,
+    }
 
 
 def test_square_task():

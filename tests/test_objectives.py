@@ -11,10 +11,10 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from maskcontrol.generation import objectives as ob
-from maskcontrol.motion import skeleton as sk
-from maskcontrol.generation.control import ControlSignal
 from maskcontrol.errors import InputError
+from maskcontrol.generation import objectives as ob
+from maskcontrol.generation.control import ControlSignal
+from maskcontrol.motion import skeleton as sk
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "objectives"
 T = 12  # frames of the test motions
