@@ -259,7 +259,8 @@ class StubPipe:
         self.motion_fn = motion_fn
         self.calls = []
 
-    def __call__(self, texts, lengths, *, control=None, schedule=None, seed=None):
+    def __call__(self, texts, lengths, *, control=None, schedule=None, seed=None, finish=True):
+        assert not finish, "the timeline generates its windows without the rig solve"
         length = lengths[0]
         joints = self.motion_fn(length, seed)
         signal = control[0] if control else None
@@ -271,6 +272,7 @@ class StubPipe:
             [length],
             np.zeros((1, length, 263), np.float32),
             joints[None].astype(np.float32),
+            joints[None].astype(np.float32),
             np.zeros((1, 1, 1)),
         )
 
@@ -280,7 +282,7 @@ def test_chained_windows_continue_one_motion_exactly():
     # are right, the stitched minute is the one analytic circle, with no seam at all.
     pipe = StubPipe(lambda length, seed: circle_walk(length))
     spec = frames_spec(1200, entry("a person walks in a circle", "lower_body", 0, 1200))
-    result = tl.generate_timeline(pipe, spec, seed=0)
+    result = tl.generate_timeline(pipe, spec, seed=0, finish=False)
     assert result.joints.shape == (1200, 22, 3)
     np.testing.assert_allclose(result.joints, circle_walk(1200), atol=2e-5)
     assert len(result.windows) == len(tl.plan_windows(1200)) == 8
@@ -299,7 +301,7 @@ def test_chained_windows_continue_one_motion_exactly():
 def test_refinement_controls_everything_but_the_part_in_its_span():
     rng = np.random.default_rng(0)
     pipe = StubPipe(lambda length, seed: rng.normal(size=(length, 22, 3)))
-    result = tl.generate_timeline(pipe, EXAMPLES / "timeline_walk_wave.json", seed=5)
+    result = tl.generate_timeline(pipe, EXAMPLES / "timeline_walk_wave.json", seed=5, finish=False)
     base, first, second = pipe.calls
     assert base["text"] == "a person walks forward" and base["signal"] is None  # the legs' entry covers all
     assert result.entries[0]["passes"] == [{"window": 0, "mode": "base", "frames": [0, 160]}]
@@ -331,7 +333,7 @@ def test_windows_take_the_entries_active_in_them():
         entry("jogs", "lower_body", 200, 400),
         entry("waves", "right_arm", 50, 120),
     )
-    result = tl.generate_timeline(pipe, spec, seed=0)
+    result = tl.generate_timeline(pipe, spec, seed=0, finish=False)
     texts = [w["base_text"] for w in result.windows]
     assert texts == ["walks", "walks, then jogs", "jogs"]
     assert [len(w["passes"]) for w in result.windows] == [2, 3, 1]  # window 0: base + wave; 1: base + both
@@ -345,7 +347,7 @@ def test_windowed_edit_keeps_the_edit_into_an_overlap(real_joints):
     windows = tl.plan_windows(len(world))
     assert [(w.start, w.stop) for w in windows] == [(0, 116), (84, 199)]
     result = tl.edit_motion(
-        pipe, world, "right_arm", "waves", span=(2.0, 5.0)
+        pipe, world, "right_arm", "waves", span=(2.0, 5.0), finish=False
     )  # frames 40-100: ends in the overlap
     assert len(pipe.calls) == 1  # window 1 has nothing left to edit
     arm = list(sk.RIGHT_ARM)
@@ -361,7 +363,7 @@ def test_joined_base_prompt_and_short_tails():
     spec = frames_spec(
         400, entry("a person walks.", "lower_body", 0, 160), entry("a person jogs", "lower_body", 160, 400)
     )
-    result = tl.generate_timeline(pipe, spec, seed=0)
+    result = tl.generate_timeline(pipe, spec, seed=0, finish=False)
     window = result.windows[1]
     assert window["base_text"] == "a person walks, then jogs"
     # The walk runs only 4 frames past window 1's overlap (frames 124-156): no pass of its own there.
@@ -379,7 +381,7 @@ def test_timeline_on_tiny_pipeline(tiny_pipeline):
         tiny_pipeline, frames_spec(130, walk, entry("a person waves", "right_arm", 40, 90)), seed=3
     )
     assert base.joints.shape == both.joints.shape == (130, 22, 3) and both.features.shape == (130, 263)
-    drift = kept_drift(both.joints, base.joints, sk.RIGHT_ARM, 40, 90)
+    drift = kept_drift(both.stitched, base.stitched, sk.RIGHT_ARM, 40, 90)  # the windows, before the rig solve
     # Random tiny weights, `fast` schedule: measured mean 2.8 cm, p95 8.3 cm (paper schedule: ~1 cm mean).
     assert drift.mean() < 0.06 and np.percentile(drift, 95) < 0.15
     report = both.entries[1]["passes"][0]
@@ -415,7 +417,8 @@ def test_edit_keeps_the_other_parts(tiny_pipeline, real_joints):
     assert drift.mean() < 0.06  # measured 2.4 cm with `fast` on random weights
     assert result.report["kept_error"]["mean_cm"] == pytest.approx(drift.mean() * 100, abs=0.01)
     assert [len(w["passes"]) for w in result.report["windows"]] == [1, 0]  # the span lies in window 0
-    np.testing.assert_allclose(result.joints[130:], world[130:], atol=1e-4)  # untouched window: the input
+    np.testing.assert_allclose(result.joints[130:], world[130:], atol=0.01)  # untouched window: the input (1 cm)
+    assert result.report["kept_error_against"] == "input"
     with pytest.raises(InputError, match="keeps nothing"):
         tl.edit_motion(tiny_pipeline, world, "whole_body", "walks")
     with pytest.raises(InputError, match="unknown body part"):

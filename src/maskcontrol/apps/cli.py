@@ -96,13 +96,21 @@ def cmd_train(args: argparse.Namespace) -> None:
         _out("final validation: " + " ".join(f"{k}={v:.4g}" for k, v in metrics.items()))
 
 
+def _output_options(args: argparse.Namespace) -> dict:
+    """The keyword arguments every generating command passes to its folder writer."""
+    from maskcontrol.apps.folders import BvhOptions
+
+    return {"model_dir": args.model, "seed": args.seed, "schedule": args.schedule, "video": not args.no_video,
+            "finish": not args.no_finish, "bvh": BvhOptions(args.bvh_fps, args.bvh_units), "device": args.device}
+
+
 def cmd_generate(args: argparse.Namespace) -> None:
     from maskcontrol.apps.folders import generate_to_folder
 
     paths = generate_to_folder(
         args.text, Path(args.out), length=args.length, control=args.control, objective=args.objective,
-        model_dir=args.model, schedule=args.schedule, use_control_branch=not args.no_control_branch,
-        num_samples=args.num_samples, seed=args.seed, video=not args.no_video, device=args.device,
+        use_control_branch=not args.no_control_branch, num_samples=args.num_samples, skeleton=args.skeleton,
+        **_output_options(args),
     )
     for path in paths:
         _out(f"wrote {path}")
@@ -134,8 +142,7 @@ def cmd_app(args: argparse.Namespace) -> None:
 def cmd_timeline(args: argparse.Namespace) -> None:
     from maskcontrol.apps.folders import timeline_to_folder
 
-    paths = timeline_to_folder(args.spec, Path(args.out), model_dir=args.model, seed=args.seed,
-                               schedule=args.schedule, video=not args.no_video, device=args.device)
+    paths = timeline_to_folder(args.spec, Path(args.out), skeleton=args.skeleton, **_output_options(args))
     for path in paths:
         _out(f"wrote {path}")
 
@@ -144,8 +151,7 @@ def cmd_edit(args: argparse.Namespace) -> None:
     from maskcontrol.apps.folders import edit_to_folder
 
     paths = edit_to_folder(args.motion, args.part, args.text, Path(args.out), span=args.span,
-                           model_dir=args.model, seed=args.seed, schedule=args.schedule,
-                           video=not args.no_video, device=args.device)
+                           **_output_options(args))
     for path in paths:
         _out(f"wrote {path}")
 
@@ -217,7 +223,16 @@ def _add_generation_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--schedule", default="fast", help="logits optimisation: fast (default), accurate, paper or none")
     p.add_argument("--no-video", action="store_true", help="skip the mp4")
+    p.add_argument("--no-finish", action="store_true",
+                   help="skip the rig solve (the ablation): the decoder's joints, an IK-fitted BVH")
+    p.add_argument("--bvh-fps", type=float, default=20.0, help="frame rate of motion.bvh (resampled), e.g. 24, 30")
+    p.add_argument("--bvh-units", default="m", choices=["m", "cm", "mm"], help="length unit of motion.bvh")
     p.add_argument("--device", default="cpu")
+
+
+def _add_skeleton_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--skeleton", default=None,
+                   help="a BVH whose skeleton (bone lengths, rest offsets, joint names) the motion is solved on")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -283,6 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-control-branch", action="store_true", help="ablation: skip the logits regularizer")
     p.add_argument("--num-samples", type=int, default=1, help="motions to generate (batched)")
     _add_generation_options(p)
+    _add_skeleton_option(p)
     p.set_defaults(handler=cmd_generate)
 
     p = commands.add_parser("evaluate", help="evaluate a model on a benchmark protocol (paper Tab. 2-5)")
@@ -321,6 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("spec", help="timeline .json: length_seconds and entries {text, part, start, end}")
     p.add_argument("--out", required=True, help="output folder")
     _add_generation_options(p)
+    _add_skeleton_option(p)
     p.set_defaults(handler=cmd_timeline)
 
     p = commands.add_parser("edit", help="regenerate one body part of a motion from text, keeping the rest")

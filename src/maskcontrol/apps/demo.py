@@ -7,7 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
+from maskcontrol.apps.folders import generate_to_folder, write_motion_folder
 from maskcontrol.errors import InputError
+from maskcontrol.generation.pipeline import MotionSample, default_model_dir
+from maskcontrol.motion.io import convert_motion, load_motion
 
 DEMO_PROMPT = "a person walks in a zigzag and waves with the right hand"
 DEMO_CONTROL = "zigzag_wave.json"
@@ -16,31 +19,24 @@ REAL_CLIP = "000612.npy"
 
 def run_demo(out_dir: Path, *, example: str | Path = "examples", model_dir: str | Path | None = None) -> list[Path]:
     example = Path(example)
-    from maskcontrol.generation.pipeline import default_model_dir
-
     model = Path(model_dir) if model_dir is not None else default_model_dir()
     if (model / "pipeline.json").is_file():
-        from maskcontrol.apps.folders import generate_to_folder
-
         control = example / DEMO_CONTROL
         if not control.is_file():
             raise InputError(f"demo control file not found: {control}")
-        return generate_to_folder(DEMO_PROMPT, out_dir, control=control, model_dir=model, seed=0)
+        return generate_to_folder(DEMO_PROMPT, out_dir, control=control, model_dir=model_dir, seed=0)
     return render_real_clip(example / REAL_CLIP, out_dir)
 
 
 def render_real_clip(clip: Path, out_dir: Path) -> list[Path]:
     """Features -> joints -> BVH -> joints, a video and a top view of the real clip."""
-    from maskcontrol.motion.io import convert_motion, load_motion
-    from maskcontrol.apps.folders import write_motion_folder
-
     if not clip.is_file():
         raise InputError(f"example clip not found: {clip}")
     motion = load_motion(clip)
     out_dir.mkdir(parents=True, exist_ok=True)
+    sample = MotionSample("HumanML3D clip 000612", motion.joints, motion.features, motion.joints)
     written = write_motion_folder(
-        out_dir, motion.joints, motion.features, report={"source": str(clip), "kind": motion.kind},
-        title="HumanML3D clip 000612",
+        out_dir, sample, report={"source": str(clip), "kind": motion.kind}, title="HumanML3D clip 000612"
     )
     reimported = out_dir / "joints_from_bvh.npy"
     convert_motion(out_dir / "motion.bvh", "joints", reimported)

@@ -23,6 +23,14 @@ from maskcontrol.errors import InputError
 from maskcontrol.files import load_npy, read_json
 
 MAX_SPEC_BYTES = 20 * 1024 * 1024  # refuse larger control files
+# Targets a person of the canonical size cannot reach (scaled with the rig): higher than a raised hand, below the
+# floor, faster than a sprinting pelvis (the 100 m record peaks near 12.4 m/s) or a striking hand or foot.
+MAX_TARGET_HEIGHT = 3.0  # metres
+MAX_DEPTH_BELOW_FLOOR = 0.05  # metres
+MAX_PELVIS_SPEED = 12.0  # m/s between two targets of the pelvis
+MAX_JOINT_SPEED = 20.0  # m/s between two targets of any other joint
+CENTIMETRE_HINT = 30.0  # metres: a target this high is a centimetre value read as metres
+REACH_SLACK = 0.02  # metres of tolerance on the skeleton's reach between two joints
 
 
 @dataclass
@@ -264,3 +272,76 @@ def stack_controls(signals: list[ControlSignal], frames: int) -> tuple[torch.Ten
     mask = torch.as_tensor(np.stack([s.mask for s in padded]))
     weights = torch.as_tensor(np.stack([s.weights for s in padded]))
     return targets, mask, weights
+
+
+def _tree_distances(bone_lengths: np.ndarray) -> np.ndarray:
+    """(22, 22) length of the bone path between every two joints of the skeleton tree (its longest reach)."""
+    depth = [0] * sk.NUM_JOINTS
+    for joint in range(1, sk.NUM_JOINTS):
+        depth[joint] = depth[sk.PARENTS[joint]] + 1
+    to_root = np.zeros(sk.NUM_JOINTS)
+    for joint in range(1, sk.NUM_JOINTS):
+        to_root[joint] = to_root[sk.PARENTS[joint]] + bone_lengths[joint]
+    out = np.zeros((sk.NUM_JOINTS, sk.NUM_JOINTS))
+    for a in range(sk.NUM_JOINTS):
+        for b in range(sk.NUM_JOINTS):
+            x, y = a, b
+            while x != y:  # climb to the lowest common ancestor
+                if depth[x] >= depth[y]:
+                    x = sk.PARENTS[x]
+                else:
+                    y = sk.PARENTS[y]
+            out[a, b] = to_root[a] + to_root[b] - 2 * to_root[x]
+    return out
+
+
+def check_reachable(signal: ControlSignal, rig) -> None:
+    """InputError, saying why and what to fix, for targets no person on `rig` (a `motion.rig.Rig`) can reach:
+    heights above a raised hand (or that look like centimetres), below the floor, two joints at one frame
+    farther apart than the skeleton reaches, or a joint moving between its targets faster than people do."""
+    scale = rig.scale
+    frames, joints = np.nonzero(signal.mask)
+    if len(frames) == 0:
+        return
+    positions = signal.targets[frames, joints]  # (M, 3)
+    highest = int(np.argmax(positions[:, 1]))
+    height = float(positions[highest, 1])
+    where = f"{sk.JOINT_NAMES[joints[highest]]} at frame {frames[highest]}"
+    if height > CENTIMETRE_HINT * scale:
+        raise InputError(f"control target of {where} is {height:.4g} m high: positions look like centimetres; "
+                         "control files are in metres (divide by 100)")
+    if height > MAX_TARGET_HEIGHT * scale:
+        raise InputError(f"control target of {where} is {height:.3g} m high, out of a person's reach "
+                         f"(at most {MAX_TARGET_HEIGHT * scale:.3g} m); lower it")
+    lowest = int(np.argmin(positions[:, 1]))
+    if positions[lowest, 1] < -MAX_DEPTH_BELOW_FLOOR * scale:
+        raise InputError(f"control target of {sk.JOINT_NAMES[joints[lowest]]} at frame {frames[lowest]} is "
+                         f"{-positions[lowest, 1]:.3g} m below the floor (y = 0); raise it")
+    reach = _tree_distances(rig.bone_lengths) + REACH_SLACK * scale
+    for frame in np.unique(frames):
+        ids = np.flatnonzero(signal.mask[frame])
+        if len(ids) < 2:
+            continue
+        points = signal.targets[frame, ids]  # (K, 3)
+        apart = np.linalg.norm(points[:, None] - points[None], axis=-1) - reach[np.ix_(ids, ids)]  # (K, K)
+        a, b = np.unravel_index(int(np.argmax(apart)), apart.shape)
+        if apart[a, b] > 0:
+            distance = float(np.linalg.norm(points[a] - points[b]))
+            raise InputError(
+                f"control targets of {sk.JOINT_NAMES[ids[a]]} and {sk.JOINT_NAMES[ids[b]]} at frame {frame} are "
+                f"{distance:.3g} m apart; the skeleton reaches at most {reach[ids[a], ids[b]]:.3g} m between them"
+            )
+    for joint in np.unique(joints):
+        controlled = np.flatnonzero(signal.mask[:, joint])
+        if len(controlled) < 2:
+            continue
+        steps = np.linalg.norm(np.diff(signal.targets[controlled, joint], axis=0), axis=-1)  # (K-1,)
+        speeds = steps / (np.diff(controlled) / sk.FPS)
+        limit = (MAX_PELVIS_SPEED if joint == sk.PELVIS else MAX_JOINT_SPEED) * scale
+        fastest = int(np.argmax(speeds))
+        if speeds[fastest] > limit:
+            raise InputError(
+                f"control targets of {sk.JOINT_NAMES[joint]} move {steps[fastest]:.3g} m from frame "
+                f"{controlled[fastest]} to {controlled[fastest + 1]}, {speeds[fastest]:.3g} m/s (people reach "
+                f"about {limit:.3g} m/s); space the targets out in time"
+            )

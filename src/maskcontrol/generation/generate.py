@@ -7,7 +7,10 @@
   2. the residual layers (`unmasking.predict_residual_layers`);
   3. the optimisation of the final continuous latent, from the feature-space warm start when the schedule asks
      (`warm_start.py`);
-  4. decoding to features and joints.
+  4. decoding to features and joints;
+  5. the rig solve (`rig_solve.py`), when a rig is given: a rigid skeleton fitted to the decoded joints under
+     the targets, the objective, foot contacts and the floor. The motion is generated at the canonical size and
+     scaled to the rig's (targets and objective are the rig's, in metres).
 """
 
 from __future__ import annotations
@@ -33,12 +36,14 @@ from maskcontrol.generation.targets import (
     max_target_error,
 )
 from maskcontrol.generation.unmasking import SamplingConfig, predict_residual_layers, unmask_base_layer
+from maskcontrol.generation.rig_solve import RigSolution, RigSolveConfig, solve_rig
 from maskcontrol.generation.warm_start import warm_start_latent
 from maskcontrol.models.control_branch import ControlBranch, ControlledTransformer, control_input
 from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import Normalizer, features_to_joints
+from maskcontrol.motion.rig import Rig
 from maskcontrol.padding import valid_mask
 
 Objective = Callable[[Tensor, Tensor], Tensor]  # (joints (B, T, 22, 3), lengths (B,)) -> per-sample loss (B,)
@@ -58,12 +63,14 @@ class MotionModels:
 
 @dataclass
 class GeneratedMotion:
-    features: Tensor  # (B, T, 263) de-normalised, zero after each length
-    joints: Tensor  # (B, T, 22, 3) metres, zero after each length
+    features: Tensor  # (B, T, 263) de-normalised decoder output, zero after each length
+    joints: Tensor  # (B, T, 22, 3) metres, zero after each length: the rig's when solved, else `decoded_joints`
+    decoded_joints: Tensor  # (B, T, 22, 3) the decoder's joints (before the rig solve), canonical size
     # (B, N, Q) token ids sampled before the final-latent optimisation (-1 at pads): decoding them gives the
     # motion before that optimisation, not `joints` (which come from the optimised continuous latent).
     sampled_codes: Tensor
     lengths: Tensor  # (B,) frames
+    rig_solution: RigSolution | None = None  # root, local rotations and contacts of the rig, when solved
 
 
 def decode_latent(models: MotionModels, latent: Tensor, lengths: Tensor) -> tuple[Tensor, Tensor]:
@@ -142,20 +149,24 @@ def generate_motion(
     sampling: SamplingConfig | None = None,
     schedule: OptimizationSchedule | str = "fast",
     use_control_branch: bool = True,
+    rig: Rig | None = None,
+    rig_solve: RigSolveConfig | None = None,
     generator: torch.Generator | None = None,
 ) -> GeneratedMotion:
-    """Generate motions for text vectors `cond` (B, C) and lengths (B,) in frames (multiples of 4, 4..196).
+    """Generate motions for text vectors `cond` (B, C) and lengths (B,) in frames (1..196; the tokens cover
+    ceil(length / 4) x 4 frames, the motion is cut to its length).
 
     control: joint targets (frames padded to 4 * max tokens); objective: an extra differentiable loss on the
     joints. Without either, this is plain text-to-motion. `use_control_branch=False` skips the Logits
-    Regularizer (ablation); a schedule of "none" skips Logits Optimization.
+    Regularizer (ablation); a schedule of "none" skips Logits Optimization. `rig`: the skeleton of the rig
+    solve (None: no rig solve, the decoder's joints are the result); `rig_solve`: its weights and budget.
     """
     schedule = schedule_from_name(schedule)
     device = cond.device
     lengths = torch.as_tensor(lengths, device=device)
-    if bool((lengths % sk.UNIT_LENGTH != 0).any()) or int(lengths.min()) < sk.UNIT_LENGTH:
-        raise ValueError(f"lengths must be positive multiples of {sk.UNIT_LENGTH} frames, got {lengths.tolist()}")
-    tokens = lengths // sk.UNIT_LENGTH  # (B,)
+    if int(lengths.min()) < 1:
+        raise ValueError(f"lengths must be positive, got {lengths.tolist()}")
+    tokens = (lengths + sk.UNIT_LENGTH - 1) // sk.UNIT_LENGTH  # (B,) ceil(length / 4)
     num_tokens = int(tokens.max())
     frames = num_tokens * sk.UNIT_LENGTH
     pad = ~valid_mask(tokens, num_tokens)  # (B, N)
@@ -165,6 +176,14 @@ def generate_motion(
         control = control.to(device).within(valid_mask(lengths, frames))
         if not bool(control.mask.any()):
             control = None
+    # The model moves a canonical-size body: the rig's targets and objective are brought to that size.
+    scale = rig.scale if rig is not None else 1.0
+    rig_control, rig_objective = control, objective
+    if scale != 1.0:
+        if control is not None:
+            control = ControlTensors(control.targets / scale, control.mask, control.weights)
+        if objective is not None:
+            objective = functools.partial(_scaled_objective, objective, scale)
     guided = control is not None or objective is not None
     decode = functools.partial(decode_joints, models, lengths)
     loss = functools.partial(guidance_loss, control=control, objective=objective, lengths=lengths)
@@ -209,4 +228,15 @@ def generate_motion(
     # 4. Decoding.
     with torch.no_grad():
         features, joints = decode_latent(models, latent.masked_fill(pad[..., None], 0.0), lengths)
-    return GeneratedMotion(features=features, joints=joints, sampled_codes=codes, lengths=lengths)
+    if rig is None:
+        return GeneratedMotion(features, joints, joints, codes, lengths)
+
+    # 5. The rig solve, at the rig's size.
+    solution = solve_rig(rig, joints * scale, features, lengths, control=rig_control, objective=rig_objective,
+                         config=rig_solve)
+    return GeneratedMotion(features, solution.joints, joints, codes, lengths, solution)
+
+
+def _scaled_objective(objective: Objective, scale: float, joints: Tensor, lengths: Tensor) -> Tensor:
+    """`objective` of canonical-size joints (B, T, 22, 3) as it reads them on a rig `scale` times larger."""
+    return objective(joints * scale, lengths)

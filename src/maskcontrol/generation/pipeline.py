@@ -25,12 +25,14 @@ from maskcontrol.models.checkpoint import (
     save_component,
     write_pipeline_info,
 )
-from maskcontrol.generation.control import ControlSignal, stack_controls
+from maskcontrol.generation.control import ControlSignal, check_reachable, stack_controls
 from maskcontrol.models.control_branch import ControlBranch
 from maskcontrol.errors import InputError
 from maskcontrol.motion.features import Normalizer
+from maskcontrol.motion.rig import Rig, RigMotion, canonical_rig
+from maskcontrol.generation.rig_solve import RigSolveConfig
 from maskcontrol.generation.schedule import OptimizationSchedule
-from maskcontrol.generation.generate import MotionModels, Objective, generate_motion
+from maskcontrol.generation.generate import MotionModels, Objective, decode_latent, generate_motion
 from maskcontrol.generation.targets import ControlTensors
 from maskcontrol.generation.unmasking import SamplingConfig
 from maskcontrol.models.text_encoders import load_text_encoder
@@ -49,15 +51,48 @@ def default_model_dir() -> Path:
 class MotionOutput:
     texts: list[str]
     lengths: list[int]  # frames
-    features: np.ndarray  # (B, T, 263) de-normalised, zero after each length
-    joints: np.ndarray  # (B, T, 22, 3) metres, zero after each length
+    features: np.ndarray  # (B, T, 263) the decoder's de-normalised features, zero after each length
+    joints: np.ndarray  # (B, T, 22, 3) metres, zero after each length: the rig's motion when it was solved
+    decoded_joints: np.ndarray  # (B, T, 22, 3) the decoder's joints before the rig solve (canonical size)
     # (B, N, Q) token ids sampled before the final-latent optimisation (-1 at pads); decoding them gives the motion
     # before that optimisation, not `joints`.
     sampled_codes: np.ndarray
+    rig: Rig | None = None  # the skeleton of the rig solve, None when it did not run
+    root: np.ndarray | None = None  # (B, T, 3) root translations of the rig motion
+    rotations: np.ndarray | None = None  # (B, T, 22, 3, 3) local rotations of the rig motion
+    contacts: np.ndarray | None = None  # (B, T, 4) bool foot contacts [left ankle, left foot, right ankle, right foot]
 
     def motion(self, i: int) -> np.ndarray:
         """Joints (length_i, 22, 3) of sample i."""
         return self.joints[i, : self.lengths[i]]
+
+    def sample(self, i: int) -> MotionSample:
+        """Sample i cut to its length."""
+        n = self.lengths[i]
+        rig_motion = None
+        if self.rig is not None and self.root is not None and self.rotations is not None:
+            rig_motion = RigMotion(self.rig, self.root[i, :n], self.rotations[i, :n])
+        return MotionSample(
+            self.texts[i], self.joints[i, :n], self.features[i, :n], self.decoded_joints[i, :n] * self.scale,
+            rig_motion, None if self.contacts is None else self.contacts[i, :n],
+        )
+
+    @property
+    def scale(self) -> float:
+        """The rig's size relative to the canonical skeleton (1 without a rig)."""
+        return 1.0 if self.rig is None else self.rig.scale
+
+
+@dataclass
+class MotionSample:
+    """One generated motion, cut to its length."""
+
+    text: str
+    joints: np.ndarray  # (T, 22, 3) metres: the rig's motion when the rig solve ran
+    features: np.ndarray  # (T, 263) the decoder's features
+    decoded_joints: np.ndarray  # (T, 22, 3) the decoder's joints at the rig's size (before the rig solve)
+    rig_motion: RigMotion | None = None  # root translations and local rotations, when the rig solve ran
+    contacts: np.ndarray | None = None  # (T, 4) bool foot contacts the rig solve kept planted
 
 
 def validate_text(text: object, what: str = "a text prompt") -> str:
@@ -99,7 +134,7 @@ def validate_lengths(lengths: Sequence[int], count: int) -> list[int]:
             raise InputError(f"length must be an integer number of frames, got {length!r}")
         if not sk.MIN_FRAMES <= int(length) <= sk.MAX_FRAMES:
             raise InputError(f"length {length} is outside {sk.MIN_FRAMES}..{sk.MAX_FRAMES} frames")
-        out.append(int(length) // sk.UNIT_LENGTH * sk.UNIT_LENGTH)
+        out.append(int(length))
     return out
 
 
@@ -200,6 +235,14 @@ class MaskControlPipeline:
     def models(self) -> MotionModels:
         return MotionModels(self.tokenizer, self.transformer, self.residual, self.normalizer, self.control_branch)
 
+    def decode_codes(self, codes: np.ndarray, lengths: Sequence[int]) -> np.ndarray:
+        """Joints (B, T, 22, 3) of token ids (B, N, Q) (-1 at pads), e.g. `MotionOutput.sampled_codes`."""
+        codes = torch.as_tensor(codes, device=self.device)
+        lengths = torch.as_tensor(list(lengths), device=self.device)
+        with torch.no_grad():
+            latent = self.tokenizer.codes_to_embedding(codes)
+            return decode_latent(self.models, latent, lengths)[1].cpu().numpy()
+
     def encode_text(self, texts: list[str]) -> Tensor:
         return self.text_encoder.encode(texts).to(self.device)  # (B, C)
 
@@ -213,12 +256,17 @@ class MaskControlPipeline:
         schedule: OptimizationSchedule | str = "fast",
         sampling: SamplingConfig | None = None,
         use_control_branch: bool = True,
+        finish: bool = True,
+        rig: Rig | None = None,
+        rig_solve: RigSolveConfig | None = None,
         seed: int | None = None,
     ) -> MotionOutput:
-        """Generate one motion per text. lengths: frames per text (40..196, rounded down to a multiple of 4).
+        """Generate one motion per text. lengths: frames per text (40..196, any number).
 
-        control: one ControlSignal per text (or one for all, or None); its length must match the text's.
+        control: one ControlSignal per text (or one for all, or None); its targets must lie within the length.
         objective: a differentiable (joints (B, T, 22, 3), lengths (B,)) -> (B,) loss (see `objectives`).
+        finish: run the rig solve (a rigid, planted, on-target skeleton motion; the default) on `rig` (default:
+            the canonical skeleton); False returns the decoder's joints (the ablation).
         """
         texts = validate_texts(texts)
         lengths = validate_lengths(lengths, len(texts))
@@ -226,9 +274,14 @@ class MaskControlPipeline:
                                  or not -(2**63) <= int(seed) < 2**63):
             raise InputError(f"seed must be an integer in -2**63..2**63-1, got {str(seed)[:40]}")
         controls = self._controls(control, lengths)
+        rig = (rig or canonical_rig()) if finish else None
+        if rig is not None:
+            for signal in controls:
+                if signal is not None:
+                    check_reachable(signal, rig)
         generator = torch.Generator(device=self.device)
         generator.manual_seed(int(seed) if seed is not None else int(torch.randint(2**31, (1,))))
-        frames = max(lengths)
+        frames = -(-max(lengths) // sk.UNIT_LENGTH) * sk.UNIT_LENGTH  # the frames the tokens cover
         control_tensors = None
         if any(c is not None for c in controls):
             signals = [c if c is not None else ControlSignal.empty(n) for c, n in zip(controls, lengths, strict=True)]
@@ -237,10 +290,16 @@ class MaskControlPipeline:
         result = generate_motion(
             self.models, self.encode_text(texts), torch.tensor(lengths, device=self.device),
             control=control_tensors, objective=objective, sampling=sampling, schedule=schedule,
-            use_control_branch=use_control_branch, generator=generator,
+            use_control_branch=use_control_branch, rig=rig, rig_solve=rig_solve, generator=generator,
         )
-        return MotionOutput(texts, lengths, result.features.cpu().numpy(), result.joints.cpu().numpy(),
-                            result.sampled_codes.cpu().numpy())
+        solution = result.rig_solution
+        return MotionOutput(
+            texts, lengths, result.features.cpu().numpy(), result.joints.cpu().numpy(),
+            result.decoded_joints.cpu().numpy(), result.sampled_codes.cpu().numpy(), rig,
+            None if solution is None else solution.root.cpu().numpy(),
+            None if solution is None else solution.rotations.cpu().numpy(),
+            None if solution is None else solution.contacts.cpu().numpy(),
+        )
 
     @staticmethod
     def _controls(control, lengths: list[int]) -> list[ControlSignal | None]:

@@ -68,10 +68,12 @@ from maskcontrol.models.config import Config
 from maskcontrol.generation.control import ControlSignal
 from maskcontrol.errors import InputError
 from maskcontrol.files import read_json
-from maskcontrol.generation.pipeline import validate_text
+from maskcontrol.generation.pipeline import MotionSample, validate_text
+from maskcontrol.generation.rig_solve import solve_rig_motion
 from maskcontrol.generation.schedule import OptimizationSchedule, schedule_from_name
 from maskcontrol.motion.features import joints_to_features
 from maskcontrol.motion.kinematics import facing_forward, retarget_to_canonical
+from maskcontrol.motion.rig import Rig, RigMotion, canonical_rig, rig_with_bone_lengths
 
 logger = logging.getLogger(__name__)
 
@@ -503,7 +505,7 @@ def _run_pass(pipe, window: Window, step: _Pass, *, seed: int, schedule) -> tupl
         weights = step.weights.copy()
         weights[window.valid :] = 0.0
         control = [ControlSignal(step.targets, weights > 0, weights)]
-    out = pipe([step.text], [window.length], control=control, schedule=schedule, seed=seed)
+    out = pipe([step.text], [window.length], control=control, schedule=schedule, seed=seed, finish=False)
     return out.joints[0, : window.length].astype(np.float64), out.features[0, : window.length]
 
 
@@ -652,7 +654,7 @@ def _base_text(
 
 @dataclass
 class TimelineResult:
-    joints: np.ndarray  # (T, 22, 3) metres, world frame (the first window's canonical frame)
+    joints: np.ndarray  # (T, 22, 3) metres, world frame (the first window's canonical frame): the rig's
     features: np.ndarray  # (T, 263) of a single window, else (T-1, 263) computed from the stitched joints
     spec: TimelineSpec
     entries: list[dict]  # per-entry reports (spec order)
@@ -660,6 +662,14 @@ class TimelineResult:
     order: list[int]  # entry indices in processing order
     seconds: float = 0.0
     settings: dict = field(default_factory=dict)
+    stitched: np.ndarray | None = None  # (T, 22, 3) the stitched windows before the rig solve
+    rig_motion: RigMotion | None = None  # the rig solve of the stitched motion (None with finish=False)
+    contacts: np.ndarray | None = None  # (T, 4) foot contacts the rig solve kept planted
+
+    def sample(self, text: str) -> MotionSample:
+        """The motion as the pipeline's `MotionSample` (for writing its files)."""
+        return MotionSample(text, self.joints, self.features, self.stitched if self.stitched is not None
+                            else self.joints, self.rig_motion, self.contacts)
 
     def report(self) -> dict:
         """The content of timeline.json."""
@@ -684,10 +694,14 @@ def generate_timeline(
     seed: int = 0,
     schedule: OptimizationSchedule | str = "fast",
     config: TimelineConfig | None = None,
+    finish: bool = True,
+    rig: Rig | None = None,
 ) -> TimelineResult:
     """Generate a body-part timeline (see the module docstring). pipe: a `MaskControlPipeline`.
 
-    Returns a TimelineResult: joints (T, 22, 3), features, per-entry and per-window reports.
+    The windows are generated without the rig solve; with `finish` the stitched motion is solved on `rig`
+    (default: the canonical skeleton) as a whole. Returns a TimelineResult: joints (T, 22, 3), features,
+    per-entry and per-window reports.
     """
     spec = as_timeline(spec)
     schedule_from_name(schedule)
@@ -770,6 +784,11 @@ def generate_timeline(
     else:
         features = features[: spec.length]
     name = schedule if isinstance(schedule, str) else "custom"
+    stitched, rig_motion, contacts = joints.astype(np.float32), None, None
+    if finish:
+        rig = rig or canonical_rig()
+        rig_motion, contacts = solve_rig_motion(rig, stitched * rig.scale)
+        joints = rig_motion.joints()
     return TimelineResult(
         joints.astype(np.float32),
         np.asarray(features, dtype=np.float32),
@@ -778,7 +797,10 @@ def generate_timeline(
         windows_report,
         [e.index for e in order],
         time.perf_counter() - started,
-        {"seed": int(seed), "schedule": name, **config.to_dict()},
+        {"seed": int(seed), "schedule": name, "finish": finish, **config.to_dict()},
+        stitched * (rig.scale if rig is not None else 1.0),
+        rig_motion,
+        contacts,
     )
 
 
@@ -822,10 +844,18 @@ def validate_edit_motion(joints: np.ndarray) -> np.ndarray:
 
 @dataclass
 class EditResult:
-    joints: np.ndarray  # (T, 22, 3) metres, in the input's world frame
+    joints: np.ndarray  # (T, 22, 3) metres, in the input's world frame (on the input's own bones when finished)
     features: np.ndarray  # (T, 263) of a single window, else (T-1, 263) from the stitched joints
-    source: np.ndarray  # (T, 22, 3) the input on the canonical skeleton (what the kept joints follow)
+    source: np.ndarray  # (T, 22, 3) the input on the canonical skeleton (what the generation's control follows)
     report: dict
+    stitched: np.ndarray | None = None  # (T, 22, 3) the stitched windows before the rig solve
+    rig_motion: RigMotion | None = None  # the rig solve on the input's bone lengths (None with finish=False)
+    contacts: np.ndarray | None = None  # (T, 4)
+
+    def sample(self, text: str) -> MotionSample:
+        """The edited motion as the pipeline's `MotionSample` (for writing its files)."""
+        return MotionSample(text, self.joints, self.features, self.stitched if self.stitched is not None
+                            else self.joints, self.rig_motion, self.contacts)
 
 
 def edit_motion(
@@ -839,10 +869,13 @@ def edit_motion(
     schedule: OptimizationSchedule | str = "fast",
     free: str = "part",
     config: TimelineConfig | None = None,
+    finish: bool = True,
 ) -> EditResult:
     """Regenerate one body part of a motion (T, 22, 3) from text, optionally over a span (seconds), keeping
     every other joint (and all frames outside the span) as joint control from the input. Motions longer than
-    one window are edited window by window (see the module docstring)."""
+    one window are edited window by window (see the module docstring). With `finish`, the result is solved on
+    a rig with the input's own (mean) bone lengths, the kept joints held at the input's positions, so the
+    kept parts stay where the user's file has them; the report measures against that input."""
     text = validate_prompt(text, "the edit text")
     label, part_joints = parse_part(part)
     joints = validate_edit_motion(joints)
@@ -887,7 +920,14 @@ def edit_motion(
         features = features[: len(joints)]
     kept = np.ones((len(joints), sk.NUM_JOINTS), dtype=bool)
     kept[first:stop, list(free_joints)] = False
-    distance = np.linalg.norm(out - source, axis=-1)
+    stitched, rig_motion, contacts = out.astype(np.float32), None, None
+    if finish:
+        rig = rig_with_bone_lengths(sk.bone_lengths(joints).mean(0))
+        signal = ControlSignal(joints, kept, kept.astype(np.float32))  # the user's own positions of kept joints
+        # The stitched motion keeps the input's placement (not scaled): its kept joints are pulled onto the input.
+        rig_motion, contacts = solve_rig_motion(rig, stitched, signal=signal)
+        out = rig_motion.joints()
+    distance = np.linalg.norm(out - (joints if finish else source), axis=-1)
     name = schedule if isinstance(schedule, str) else "custom"
     report = {
         "text": text,
@@ -896,14 +936,16 @@ def edit_motion(
         "span": [first / sk.FPS, stop / sk.FPS],
         "span_frames": [first, stop],
         "frames": len(joints),
-        "kept_error": _cm(distance[kept]),
+        "kept_error": _cm(distance[kept]),  # against the input file (finish) or its canonical retarget
+        "kept_error_against": "input" if finish else "input retargeted to the canonical skeleton",
         "changed": _cm(distance[~kept]),
         "windows": windows_report,
         "seconds": round(time.perf_counter() - started, 3),
         "settings": {"seed": int(seed), "schedule": name, "free": free, **config.to_dict()},
     }
     return EditResult(
-        out.astype(np.float32), np.asarray(features, dtype=np.float32), source.astype(np.float32), report
+        out.astype(np.float32), np.asarray(features, dtype=np.float32), source.astype(np.float32), report,
+        stitched, rig_motion, contacts,
     )
 
 

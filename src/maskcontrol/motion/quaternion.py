@@ -111,7 +111,11 @@ def quat_to_cont6d(q: Tensor) -> Tensor:
 
     Same layout as HumanML3D's `quaternion_to_cont6d`: column 0 (3 values), then column 1 (3 values).
     """
-    m = quat_to_matrix(q)
+    return matrix_to_cont6d(quat_to_matrix(q))
+
+
+def matrix_to_cont6d(m: Tensor) -> Tensor:
+    """(..., 3, 3) -> (..., 6): column 0, then column 1 (the layout of `quat_to_cont6d`)."""
     return torch.cat((m[..., :, 0], m[..., :, 1]), dim=-1)
 
 

@@ -89,6 +89,20 @@ BONE_LENGTHS = np.array(
 )
 CANONICAL_OFFSETS = RAW_OFFSETS * BONE_LENGTHS[:, None]  # (22, 3) rest-pose offsets, metres
 
+# Rest offsets (metres, in the parent's frame) of the children of the two branching joints, as bodies hold them:
+# HumanML3D aims every bone on its own (its raw offsets point the hips straight sideways), but in real motions the
+# pelvis's children (hips, spine1) and spine3's (neck, collars) keep one rigid arrangement. Measured from clip
+# 000612: the Procrustes mean of each arrangement over its frames, turned as a whole to best match the T-pose; a
+# rigid skeleton with these offsets reproduces the clip within 0.002 mm (tests/test_rig.py).
+BRANCH_REST_OFFSETS: dict[int, tuple[float, float, float]] = {
+    LEFT_HIP: (0.059376, -0.07577, -0.036846),
+    RIGHT_HIP: (-0.065731, -0.080989, -0.034562),
+    SPINE1: (0.00828, 0.131307, 0.0),
+    NECK: (-0.006222, 0.219272, 0.0),
+    LEFT_COLLAR: (0.076493, 0.114242, 0.000533),
+    RIGHT_COLLAR: (-0.079889, 0.119063, 0.000511),
+}
+
 # Joints used by the feature pipeline.
 FOOT_CONTACT_JOINTS_LEFT = (LEFT_ANKLE, LEFT_FOOT)
 FOOT_CONTACT_JOINTS_RIGHT = (RIGHT_ANKLE, RIGHT_FOOT)

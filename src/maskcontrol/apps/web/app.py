@@ -151,7 +151,8 @@ class MaskControlApp:
             )
         )
         n = out.lengths[0]
-        joints, features = out.joints[0, :n], out.features[0, :n]
+        sample = out.sample(0)
+        joints = sample.joints
         report: dict[str, Any] = {
             "text": text,
             "length": n,
@@ -166,7 +167,7 @@ class MaskControlApp:
         }
         report.update(objective_report(scene, joints))
         step(0.6, "rendering the video and the top view")
-        written = self._write(folder, joints, features, report, signal, scene, text)
+        written = self._write(folder, sample, report, signal, scene, text)
         if signal is not None:
             control_json = folder / "control.json"
             control_json.write_text(json.dumps({"text": text, **control_to_spec(signal)}, indent=1) + "\n")
@@ -193,7 +194,7 @@ class MaskControlApp:
         }
         step(0.6, "rendering the video and the top view")
         title = " | ".join(f"{e.part}: {e.text}" for e in spec.entries)[:80]
-        written = self._write(folder, result.joints, result.features, report, None, Scene(), title)
+        written = self._write(folder, result.sample(title), report, None, Scene(), title)
         timeline_json = folder / "timeline.json"
         timeline_json.write_text(json.dumps(result.report(), indent=1, default=str) + "\n")
         written.append(timeline_json)
@@ -217,11 +218,10 @@ class MaskControlApp:
             out = work()
         return out, time.perf_counter() - started
 
-    def _write(self, folder, joints, features, report, signal, scene, title):
+    def _write(self, folder, sample, report, signal, scene, title):
         return write_motion_folder(
             folder,
-            joints,
-            features,
+            sample,
             report=report,
             signal=signal,
             obstacles=scene.obstacles or None,

@@ -46,7 +46,7 @@ from maskcontrol.generation.objectives.joint_targets import JointTargets
 from maskcontrol.generation.objectives.limits import AccelerationLimit, HeightLimit, SpeedLimit
 from maskcontrol.generation.objectives.obstacles import AvoidBoxes, AvoidSpheres, OverheadBar
 from maskcontrol.generation.objectives.regions import StayInRegion, polygon_distance
-from maskcontrol.generation.objectives.scene import scene_overlays
+from maskcontrol.generation.objectives.scene import objective_values, scene_overlays
 from maskcontrol.generation.objectives.specs import (
     OBJECTIVE_TYPES,
     load_objective,
@@ -83,5 +83,6 @@ __all__ = [
     "objective_from_spec",
     "polygon_distance",
     "resolve_objective",
+    "objective_values",
     "scene_overlays",
 ]

@@ -1,0 +1,187 @@
+"""The rig solve: the last stage of generation, a rigid skeleton fitted to the generated motion under the constraints.
+
+The generated joints come from the model's root-relative positions, whose bone lengths change from frame to
+frame. The rig solve finds the root translation (B, T, 3) and the local joint rotations (B, T, 22, 6D) of a rigid
+skeleton (`motion.rig.Rig`) by batched L-BFGS on
+  - staying close to the generated joints (positions and frame-to-frame velocities),
+  - the joint targets (the same loss as Logits Optimization) and the objective,
+  - feet planted where they are in contact (the model's foot-contact channels, with the foot near the floor and
+    not plainly stepping): no horizontal foot motion between two contact frames,
+  - no joint below the floor,
+  - smoothness (joint accelerations),
+starting from an inverse-kinematics fit of the rig to the generated joints. It is the constraint-aware cleanup
+production motion tools run after sampling, done with our differentiable kinematics: every file written from
+its result (BVH, npz, joints, features) is one rigid, planted, on-target motion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from maskcontrol.generation.control import ControlSignal, stack_controls
+from maskcontrol.generation.optimizers import minimize_lbfgs
+from maskcontrol.generation.targets import ControlTensors, joint_target_loss, max_target_error
+from maskcontrol.models.config import Config
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.motion.feature_layout import FOOT_CONTACT
+from maskcontrol.motion.quaternion import cont6d_to_matrix, matrix_to_cont6d
+from maskcontrol.motion.features import joints_to_features
+from maskcontrol.motion.rig import Rig, RigMotion, fit_rig, forward_kinematics
+from maskcontrol.padding import valid_mask
+
+# The joints of the foot-contact channels, in their order [left ankle, left foot, right ankle, right foot].
+CONTACT_JOINTS = (*sk.FOOT_CONTACT_JOINTS_LEFT, *sk.FOOT_CONTACT_JOINTS_RIGHT)
+# A contact joint counts as on the ground below these heights (m; ankle, foot, ankle, foot) on a canonical-size
+# rig: the 95th percentile of the real clip 000612's contact frames is 0.08 m for the ankles, 0.04 m for the toes.
+CONTACT_HEIGHTS = (0.10, 0.06, 0.10, 0.06)
+# ... and moves slower than this (m/s, horizontal, on a canonical-size rig): a foot the model moves faster is
+# stepping, whatever its contact channel says.
+CONTACT_SPEED = 2.5
+
+
+@dataclass(frozen=True)
+class RigSolveConfig(Config):
+    """Weights of the rig solve's terms (squared metres per frame unless said) and its budget."""
+
+    iterations: int = 60  # L-BFGS objective evaluations
+    position_weight: float = 1.0  # mean squared distance to the generated joints
+    velocity_weight: float = 4.0  # mean squared difference of the joints' frame-to-frame motion
+    target_weight: float = 1000.0  # the joint-target loss (weighted mean squared distance to the targets)
+    objective_weight: float = 1.0  # the objective's own value
+    contact_weight: float = 200.0  # squared horizontal motion of a foot joint between two contact frames
+    floor_weight: float = 1000.0  # squared depth of any joint below the floor
+    smooth_weight: float = 0.5  # mean squared joint acceleration (m / frame^2)
+    rotation_weight: float = 0.01  # squared change of the local rotations from the fit (keeps twists still)
+
+    def __post_init__(self) -> None:
+        if self.iterations < 0:
+            raise ValueError("iterations must be non-negative")
+        weights = [getattr(self, name) for name in self.__dataclass_fields__ if name.endswith("_weight")]
+        if any(w < 0 for w in weights):
+            raise ValueError("rig-solve weights must be non-negative")
+
+
+@dataclass
+class RigSolution:
+    """The solved rig motions of a batch."""
+
+    root: Tensor  # (B, T, 3) root translations, metres
+    rotations: Tensor  # (B, T, 22, 3, 3) local rotations
+    joints: Tensor  # (B, T, 22, 3) forward kinematics of the two, zero after each length
+    contacts: Tensor  # (B, T, 4) bool, foot contacts [left ankle, left foot, right ankle, right foot]
+
+
+def foot_contacts(features: Tensor, joints: Tensor, lengths: Tensor, *, scale: float = 1.0) -> Tensor:
+    """(B, T, 4) bool: the model's foot-contact channels of `features` (B, T, 263) where the joint is also near
+    the floor in `joints` (B, T, 22, 3) (heights `CONTACT_HEIGHTS` x `scale`, the rig's size) and slower than
+    CONTACT_SPEED x `scale`; False after each length."""
+    channels = features[..., FOOT_CONTACT] > 0.5  # (B, T, 4)
+    feet = joints[..., list(CONTACT_JOINTS), :]  # (B, T, 4, 3)
+    low = feet[..., 1] < torch.as_tensor(CONTACT_HEIGHTS, dtype=joints.dtype, device=joints.device) * scale
+    step = (feet[:, 1:, :, [0, 2]] - feet[:, :-1, :, [0, 2]]).norm(dim=-1) * sk.FPS  # (B, T-1, 4) m/s
+    speed = torch.cat([step, step[:, -1:]], dim=1)  # (B, T, 4): frame t's speed toward t+1 (last: the previous)
+    slow = speed < CONTACT_SPEED * scale
+    return channels & low & slow & valid_mask(lengths, joints.shape[1])[..., None]
+
+
+def _per_frame_mean(values: Tensor, valid: Tensor) -> Tensor:
+    """Mean (B,) of values (B, T, ...) over the frames where valid (B, T) is True and the trailing axes."""
+    per_frame = values.flatten(2).mean(-1) if values.dim() > 2 else values  # (B, T)
+    return (per_frame * valid).sum(1) / valid.sum(1).clamp_min(1)
+
+
+def solve_rig(
+    rig: Rig,
+    joints: Tensor,
+    features: Tensor,
+    lengths: Tensor,
+    *,
+    control: ControlTensors | None = None,
+    objective=None,
+    config: RigSolveConfig | None = None,
+) -> RigSolution:
+    """Fit `rig` to generated `joints` (B, T, 22, 3) (on the rig's scale) under the control targets and the
+    objective (see the module docstring). `features` (B, T, 263) give the model's foot contacts."""
+    config = config or RigSolveConfig()
+    batch, frames = joints.shape[:2]
+    dtype = torch.float32
+    generated = joints.to(dtype)
+    valid = valid_mask(lengths, frames).to(dtype)  # (B, T)
+    pairs = valid[:, 1:] * valid[:, :-1]  # (B, T-1) frame pairs inside the length
+    triples = pairs[:, 1:] * pairs[:, :-1]  # (B, T-2)
+    contacts = foot_contacts(features, generated, lengths, scale=rig.scale)  # (B, T, 4)
+    if control is not None:  # a targeted foot joint follows its targets, not its contact
+        contacts = contacts & ~control.mask[:, :frames, list(CONTACT_JOINTS)]
+    planted = (contacts[:, 1:] & contacts[:, :-1]).to(dtype)  # (B, T-1, 4) frame pairs both in contact
+    offsets = torch.as_tensor(rig.offsets, dtype=dtype)
+    root0, rotations0 = fit_rig(rig, generated)
+    start_6d = matrix_to_cont6d(rotations0).to(dtype)  # (B, T, 22, 6)
+    start = torch.cat([root0.to(dtype), start_6d.flatten(2)], dim=-1)  # (B, T, 3 + 22 * 6)
+    generated_motion = generated[:, 1:] - generated[:, :-1]  # (B, T-1, 22, 3)
+
+    def pose(variable: Tensor) -> tuple[Tensor, Tensor]:
+        root = variable[..., :3]
+        six = variable[..., 3:].reshape(batch, frames, sk.NUM_JOINTS, 6)
+        rotations = cont6d_to_matrix(six)  # (B, T, 22, 3, 3)
+        positions, _ = forward_kinematics(offsets, root, rotations)  # (B, T, 22, 3)
+        return positions, six
+
+    def objective_fn(variable: Tensor) -> tuple[Tensor, Tensor | None]:
+        positions, six = pose(variable)
+        motion = positions[:, 1:] - positions[:, :-1]  # (B, T-1, 22, 3)
+        loss = config.position_weight * _per_frame_mean(((positions - generated) ** 2).sum(-1), valid)
+        loss = loss + config.velocity_weight * _per_frame_mean(((motion - generated_motion) ** 2).sum(-1), pairs)
+        acceleration = motion[:, 1:] - motion[:, :-1]
+        loss = loss + config.smooth_weight * _per_frame_mean((acceleration**2).sum(-1), triples)
+        slip = motion[:, :, list(CONTACT_JOINTS)][..., [0, 2]]  # (B, T-1, 4, 2) horizontal foot motion
+        loss = loss + config.contact_weight * ((slip**2).sum(-1) * planted).sum((1, 2)) / pairs.sum(1).clamp_min(1)
+        below = torch.relu(-positions[..., 1]) * valid[..., None]  # (B, T, 22)
+        loss = loss + config.floor_weight * (below**2).sum((1, 2)) / valid.sum(1).clamp_min(1)
+        loss = loss + config.rotation_weight * _per_frame_mean(((six - start_6d) ** 2).sum(-1), valid)
+        errors = None
+        if control is not None:
+            loss = loss + config.target_weight * joint_target_loss(positions, control)
+            errors = max_target_error(positions.detach(), control)
+        if objective is not None:
+            loss = loss + config.objective_weight * objective(positions, lengths)
+        return loss, errors
+
+    solved = minimize_lbfgs(start, objective_fn, config.iterations)
+    with torch.no_grad():
+        positions, six = pose(solved)
+    rotations = cont6d_to_matrix(six)
+    positions = positions * valid[..., None, None]
+    return RigSolution(solved[..., :3], rotations, positions, contacts)
+
+
+def solve_rig_motion(
+    rig: Rig,
+    joints: np.ndarray,
+    *,
+    signal: ControlSignal | None = None,
+    objective=None,
+    features: np.ndarray | None = None,
+    config: RigSolveConfig | None = None,
+) -> tuple[RigMotion, np.ndarray]:
+    """The rig solve of one motion (T, 22, 3) already at the rig's size: its rig motion and foot contacts (T, 4).
+
+    `features` (T, 263) give the foot-contact channels (default: the HumanML3D contacts of `joints` themselves);
+    `signal`: joint targets over the T frames; `objective` as in `solve_rig`.
+    """
+    joints = np.asarray(joints, dtype=np.float32)
+    frames = len(joints)
+    if features is None:
+        computed = joints_to_features(joints)[0]  # (T-1, 263)
+        features = np.concatenate([computed, computed[-1:]])  # the last frame keeps its contacts
+    control = None
+    if signal is not None and signal.num_targets:
+        control = ControlTensors(*stack_controls([signal], frames))
+    solution = solve_rig(rig, torch.as_tensor(joints)[None], torch.as_tensor(features[:frames])[None],
+                         torch.tensor([frames]), control=control, objective=objective, config=config)
+    motion = RigMotion(rig, solution.root[0].numpy().astype(np.float64),
+                       solution.rotations[0].numpy().astype(np.float64))
+    return motion, solution.contacts[0].numpy()
