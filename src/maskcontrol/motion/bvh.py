@@ -469,8 +469,9 @@ class BvhData:
 _CHANNEL_NAMES = {f"{axis}{kind}" for axis in "XYZ" for kind in ("position", "rotation")}
 
 
-def parse_bvh(text: str, source: str = "BVH") -> BvhData:
-    """Parse BVH text into its hierarchy and channel values; raises InputError naming the problem."""
+def parse_bvh(text: str, source: str = "BVH", *, min_frames: int = 2) -> BvhData:
+    """Parse BVH text into its hierarchy and channel values; raises InputError naming the problem. A motion needs
+    `min_frames` frames (0 to read just a skeleton)."""
     text = text.lstrip("\ufeff")
     head, sep, motion = _split_motion(text)
     lines = [line.split() for line in head.splitlines()]
@@ -560,8 +561,8 @@ def parse_bvh(text: str, source: str = "BVH") -> BvhData:
         raise InputError(f"{source}: joint {missing[0]} has no CHANNELS line")
 
     frames, frame_time, data = _parse_motion(motion, source)
-    if frames < 2:
-        raise InputError(f"{source}: a motion needs at least 2 frames, the file has {frames}")
+    if frames < min_frames:
+        raise InputError(f"{source}: a motion needs at least {min_frames} frames, the file has {frames}")
     data_lines = [line for line in data.splitlines() if line.strip()]
     if len(data_lines) < frames:
         raise InputError(

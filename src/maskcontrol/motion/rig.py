@@ -112,7 +112,7 @@ def load_rig(path: str | Path) -> Rig:
         raise InputError(f"skeleton file not found: {path}")
     if path.stat().st_size > MAX_RIG_FILE_BYTES:
         raise InputError(f"skeleton file {path} is larger than {MAX_RIG_FILE_BYTES // (1024 * 1024)} MB")
-    data = bvh.parse_bvh(path.read_bytes().decode("utf-8", errors="replace"), source=str(path))
+    data = bvh.parse_bvh(path.read_bytes().decode("utf-8", errors="replace"), source=str(path), min_frames=0)
     mapping = bvh.map_bvh_joints(data.joints, source=str(path))
     rest = np.zeros((len(data.joints), 3))
     for index, joint in enumerate(data.joints):

@@ -1,0 +1,271 @@
+"""Rig-ready motion: the rig, the rig solve and the files written from it all describe one rigid motion."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from maskcontrol.apps.cli import main
+from maskcontrol.errors import InputError
+from maskcontrol.generation.control import ControlSignal, check_reachable
+from maskcontrol.generation.rig_solve import CONTACT_JOINTS, RigSolveConfig, foot_contacts, solve_rig
+from maskcontrol.generation.targets import ControlTensors
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.motion.bvh import bvh_forward_kinematics, map_bvh_joints, parse_bvh
+from maskcontrol.motion.features import features_to_joints, features_to_joints_fk
+from maskcontrol.motion.rig import (
+    Rig,
+    RigMotion,
+    canonical_rig,
+    fit_rig,
+    forward_kinematics,
+    load_rig,
+    rig_bvh_text,
+)
+
+EXAMPLES = "examples"
+
+
+def bvh_joints(path) -> np.ndarray:
+    """Joints (T, 22, 3) of a BVH file by an independent reading: rotations applied in channel order."""
+    return text_joints(open(path).read())
+
+
+def text_joints(text: str) -> np.ndarray:
+    data = parse_bvh(text)
+    return bvh_forward_kinematics(data)[:, map_bvh_joints(data.joints)]
+
+
+def check_folder(folder, *, prefix="") -> dict:
+    """Every file of an output folder is the same rigid motion; returns its report."""
+    joints = np.load(folder / f"{prefix}joints.npy")
+    from_bvh = bvh_joints(folder / f"{prefix}motion.bvh")
+    assert from_bvh.shape == joints.shape
+    assert np.linalg.norm(from_bvh - joints, axis=-1).max() < 1e-3  # FK(BVH) = joints.npy within 1 mm
+    lengths = sk.bone_lengths(joints)[:, 1:]
+    assert lengths.std(0).max() < 1e-4  # rigid
+    features = torch.as_tensor(np.load(folder / f"{prefix}features.npy"))
+    assert features.shape == (len(joints) - 1, 263)
+    by_position, by_rotation = features_to_joints(features), features_to_joints_fk(features)
+    assert (by_position - by_rotation).norm(dim=-1).max() < 1e-3  # the feature channels agree within 1 mm
+    motion = np.load(folder / f"{prefix}motion.npz")
+    np.testing.assert_allclose(motion["global_positions"], joints, atol=1e-5)
+    assert motion["local_rotations"].shape == (len(joints), 22, 4) and motion["foot_contacts"].shape == (len(joints), 4)
+    assert float(motion["fps"]) == sk.FPS and list(motion["parents"]) == list(sk.PARENTS)
+    assert "Branch" not in (folder / f"{prefix}motion.bvh").read_text()  # one rotation per joint
+    return json.loads((folder / f"{prefix}report.json").read_text())
+
+
+# ------------------------------------------------------------------------------------------------ the rig
+
+
+def test_canonical_rig_reproduces_the_real_clip(real_joints):
+    rig = canonical_rig()
+    root, rotations = fit_rig(rig, torch.as_tensor(real_joints))
+    positions, _ = forward_kinematics(torch.as_tensor(rig.offsets), root, rotations)
+    assert (positions.numpy() - real_joints).max() < 2e-5 and np.abs(positions.numpy() - real_joints).max() < 2e-5
+    np.testing.assert_allclose(rig.bone_lengths[1:], sk.BONE_LENGTHS[1:], atol=1e-6)
+    assert rig.scale == pytest.approx(1.0)
+
+
+def test_rig_bvh_round_trip_and_resampling(real_joints):
+    rig = canonical_rig()
+    root, rotations = fit_rig(rig, torch.as_tensor(real_joints))
+    motion = RigMotion(rig, root.numpy(), rotations.numpy())
+    np.testing.assert_allclose(text_joints(rig_bvh_text(motion)), motion.joints(), atol=1e-5)
+    np.testing.assert_allclose(text_joints(rig_bvh_text(motion, units="cm")) / 100, motion.joints(), atol=1e-5)
+    at_30 = parse_bvh(rig_bvh_text(motion, fps=30))
+    assert at_30.fps == 30 and len(at_30.values) == int((len(real_joints) - 1) / 20 * 30) + 1
+    joints_30 = text_joints(rig_bvh_text(motion, fps=30))
+    np.testing.assert_allclose(joints_30[::3], motion.joints()[::2][: len(joints_30[::3])], atol=1e-4)  # same times
+    assert len(at_30.joints) == sk.NUM_JOINTS  # no helper bones
+
+
+def test_user_skeleton_from_bvh(tmp_path, real_joints):
+    """A Mixamo-style file in centimetres, 1.15 times the canonical size, Z up."""
+    rig = canonical_rig("mixamo")
+    big = Rig(rig.names, rig.offsets * 1.15, rig.end_sites * 1.15)
+    root, rotations = fit_rig(big, torch.as_tensor(real_joints * 1.15))
+    text = rig_bvh_text(RigMotion(big, root.numpy(), rotations.numpy()), units="cm")
+    path = tmp_path / "rig.bvh"
+    path.write_text(text)
+    loaded = load_rig(path)
+    assert loaded.names[sk.PELVIS] == "Hips" and loaded.scale == pytest.approx(1.15, rel=1e-5)
+    np.testing.assert_allclose(loaded.offsets, big.offsets, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n}\nMOTION\nFrames: 0\n"
+         "Frame Time: 0.05\n", "no joint found"),
+        ("not a bvh", "is not a BVH file"),
+        ("", "is not a BVH file"),
+    ],
+)
+def test_bad_skeleton_files_get_one_line_errors(tmp_path, tiny_model_dir, content, message):
+    path = tmp_path / "rig.bvh"
+    path.write_text(content)
+    with pytest.raises(InputError, match=message):
+        load_rig(path)
+    out = tmp_path / "out"
+    result = subprocess.run(
+        [sys.executable, "-m", "maskcontrol", "generate", "a person walks", "--model", str(tiny_model_dir),
+         "--skeleton", str(path), "--out", str(out), "--no-video"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2 and result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
+    assert not out.exists()
+    with pytest.raises(InputError, match="must be a .bvh"):
+        load_rig(tmp_path / "rig.txt")
+
+
+# ------------------------------------------------------------------------------------------------ the solve
+
+
+def test_rig_solve_meets_targets_plants_feet_and_keeps_the_floor(real_joints):
+    """A motion whose feet slide and sink: the solve keeps it rigid, on its targets, planted and above the floor."""
+    rig = canonical_rig()
+    frames = 80
+    motion = torch.as_tensor(real_joints[:frames], dtype=torch.float32).clone()
+    slide = torch.linspace(0, 0.3, frames)  # the whole body drifts 30 cm sideways...
+    motion[..., 0] += slide[:, None]
+    motion[:, :, 1] -= 0.03  # ... and sinks 3 cm into the floor
+    features = torch.zeros(1, frames, 263)
+    features[0, :, 259:263] = 1.0  # the model says: feet in contact throughout
+    lengths = torch.tensor([frames])
+    targets = torch.zeros(1, frames, 22, 3)
+    mask = torch.zeros(1, frames, 22, dtype=torch.bool)
+    mask[0, ::10, sk.RIGHT_WRIST] = True
+    targets[0, :, sk.RIGHT_WRIST] = motion[:, sk.RIGHT_WRIST] + torch.tensor([0.0, 0.1, 0.05])
+    control = ControlTensors(targets, mask, torch.ones(1, frames, 22))
+    solution = solve_rig(rig, motion[None], features, lengths, control=control, config=RigSolveConfig(iterations=150))
+    joints = solution.joints[0]
+    assert (joints - targets[0]).norm(dim=-1)[mask[0]].max() < 0.01  # on its targets
+    assert float(joints[..., 1].min()) > -0.005  # not through the floor
+    lengths_over_time = sk.bone_lengths(joints.numpy())[:, 1:]
+    assert lengths_over_time.std(0).max() < 1e-5  # rigid
+    contacts = solution.contacts[0]
+    planted = contacts[1:] & contacts[:-1]
+    slip = (joints[1:, list(CONTACT_JOINTS)][..., [0, 2]] - joints[:-1, list(CONTACT_JOINTS)][..., [0, 2]]).norm(dim=-1)
+    before = (motion[1:, list(CONTACT_JOINTS)][..., [0, 2]] - motion[:-1, list(CONTACT_JOINTS)][..., [0, 2]]).norm(dim=-1)
+    assert planted.any() and slip[planted].mean() < 0.25 * before[planted].mean()  # contact frames keep the foot still
+
+
+def test_foot_contacts_need_the_channel_a_low_foot_and_a_slow_one():
+    joints = torch.zeros(1, 4, 22, 3)
+    joints[0, :, sk.LEFT_FOOT, 1] = torch.tensor([0.01, 0.01, 0.2, 0.01])  # frame 2 lifted
+    features = torch.zeros(1, 4, 263)
+    features[0, :, 260] = torch.tensor([1.0, 0.0, 1.0, 1.0])  # frame 1: the channel says no
+    contacts = foot_contacts(features, joints, torch.tensor([3]))
+    assert contacts[0, :, 1].tolist() == [True, False, False, False]  # frame 3 is past the length
+
+
+def test_unreachable_targets_are_refused_with_a_reason():
+    rig = canonical_rig()
+
+    def signal(entries):
+        dense = np.full((40, 22, 3), np.nan)
+        for frame, joint, xyz in entries:
+            dense[frame, joint] = xyz
+        return ControlSignal.from_dense(dense)
+
+    check_reachable(signal([(0, sk.PELVIS, (0, 0.9, 0)), (20, sk.PELVIS, (1.0, 0.9, 0))]), rig)  # fine
+    cases = [
+        ([(5, sk.RIGHT_WRIST, (-15, 135, 45))], "look like centimetres"),
+        ([(5, sk.RIGHT_WRIST, (0, 3.2, 0))], "out of a person.s reach"),
+        ([(5, sk.LEFT_FOOT, (0, -0.3, 0))], "below the floor"),
+        ([(5, sk.LEFT_WRIST, (0, 1, 0)), (5, sk.RIGHT_FOOT, (2.5, 0, 0))], "skeleton reaches at most"),
+        ([(0, sk.PELVIS, (0, 0.9, 0)), (1, sk.PELVIS, (2.0, 0.9, 0))], "m/s"),
+    ]
+    for entries, message in cases:
+        with pytest.raises(InputError, match=message) as caught:
+            check_reachable(signal(entries), rig)
+        assert "\n" not in str(caught.value)
+    # A larger rig reaches higher.
+    bigger = Rig(rig.names, rig.offsets * 1.4, rig.end_sites)
+    check_reachable(signal([(5, sk.RIGHT_WRIST, (0, 3.5, 0))]), bigger)
+
+
+# ------------------------------------------------------------------------------------------------ the files
+
+
+def test_every_file_is_one_rigid_motion(tmp_path, tiny_model_dir):
+    model = ["--model", str(tiny_model_dir), "--no-video"]
+    runs = {
+        "text": ["generate", "a person walks", "--length", "60"],
+        "control": ["generate", "a person walks in a zigzag", "--control", f"{EXAMPLES}/zigzag_wave.json"],
+        "objective": ["generate", "a person walks", "--length", "64", "--objective",
+                      f"{EXAMPLES}/objectives/stay_in_square.json"],
+        "timeline": ["timeline", f"{EXAMPLES}/timeline_walk_wave.json"],
+    }
+    for name, argv in runs.items():
+        assert main([*argv, *model, "--out", str(tmp_path / name)]) == 0, name
+        report = check_folder(tmp_path / name)
+        assert report["rig_solve"] and report["bone_length_deviation_m"] < 1e-4
+    control = json.loads((tmp_path / "control" / "report.json").read_text())
+    assert control["control_error"]["mean_cm"] < 2.0 and "control_error_before_rig_solve" in control
+    assert control["unmet_targets"]["count"] == len(control["unmet_targets"]["targets"]) or \
+        control["unmet_targets"]["count"] > 50
+    objective = json.loads((tmp_path / "objective" / "report.json").read_text())["objective"]
+    assert set(objective) == {"after", "before_optimisation"} and "terms" in objective["after"]
+
+
+def test_user_skeleton_scaled_and_its_targets(tmp_path, tiny_model_dir, real_joints):
+    rig = canonical_rig("mixamo")
+    big = Rig(rig.names, rig.offsets * 1.15, rig.end_sites * 1.15)
+    root, rotations = fit_rig(big, torch.as_tensor(real_joints * 1.15))
+    skeleton = tmp_path / "big.bvh"
+    skeleton.write_text(rig_bvh_text(RigMotion(big, root.numpy(), rotations.numpy()), units="cm"))
+    control = tmp_path / "control.json"
+    control.write_text(json.dumps({"length": 80, "targets": [
+        {"joint": "pelvis", "frames": [0, 40, 79], "positions": [[0, 1.05, 0], [0.3, 1.05, 1.2], [0.6, 1.05, 2.4]]},
+        {"joint": "right_wrist", "frame": 40, "position": [0.1, 1.5, 1.5]}]}))
+    out = tmp_path / "out"
+    assert main(["generate", "a person walks forward", "--control", str(control), "--skeleton", str(skeleton),
+                 "--model", str(tiny_model_dir), "--no-video", "--out", str(out)]) == 0
+    report = check_folder(out)
+    joints = np.load(out / "joints.npy")
+    np.testing.assert_allclose(sk.bone_lengths(joints)[0, 1:], big.bone_lengths[1:], atol=1e-4)  # the user's bones
+    assert report["control_error"]["max_cm"] < 2.0  # targets met on the user's skeleton
+    assert report["skeleton"][sk.PELVIS] == "Hips"
+    text = (out / "motion.bvh").read_text()
+    assert "ROOT Hips" in text and "LeftUpLeg" in text
+
+
+def test_length_is_kept_exactly_with_targets_at_every_frame(tmp_path, tiny_model_dir):
+    dense = np.full((102, 22, 3), np.nan)
+    dense[:, sk.PELVIS] = np.stack([np.zeros(102), np.full(102, 0.9), np.linspace(0, 1.0, 102)], -1)
+    path = tmp_path / "every_frame.npy"
+    np.save(path, dense)
+    out = tmp_path / "out"
+    assert main(["generate", "a person walks", "--control", str(path), "--model", str(tiny_model_dir),
+                 "--no-video", "--out", str(out)]) == 0
+    assert np.load(out / "joints.npy").shape == (102, 22, 3)
+    assert main(["generate", "a person walks", "--length", "102", "--model", str(tiny_model_dir), "--no-video",
+                 "--out", str(tmp_path / "free")]) == 0
+    assert np.load(tmp_path / "free" / "joints.npy").shape == (102, 22, 3)
+
+
+def test_no_finish_is_the_decoder_motion(tmp_path, tiny_model_dir):
+    out = tmp_path / "raw"
+    assert main(["generate", "a person walks", "--length", "60", "--no-finish", "--model", str(tiny_model_dir),
+                 "--no-video", "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert not report["rig_solve"] and not (out / "motion.npz").exists()
+    assert main(["generate", "walk", "--no-finish", "--skeleton", "x.bvh", "--model", str(tiny_model_dir),
+                 "--out", str(tmp_path / "bad")]) == 2
+
+
+def test_output_files_follow_the_umask(tmp_path, tiny_model_dir):
+    previous = os.umask(0o022)
+    try:
+        out = tmp_path / "out"
+        assert main(["generate", "a person walks", "--length", "48", "--model", str(tiny_model_dir),
+                     "--out", str(out)]) == 0
+    finally:
+        os.umask(previous)
+    modes = {p.name: p.stat().st_mode & 0o777 for p in out.iterdir()}
+    assert set(modes.values()) == {0o644}, modes
