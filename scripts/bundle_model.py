@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from maskcontrol.models.checkpoint import load_component, save_component
-from maskcontrol.generation.control import load_control
 from maskcontrol.eval.evaluator import Evaluator
+from maskcontrol.generation.control import load_control
 from maskcontrol.generation.pipeline import MaskControlPipeline
+from maskcontrol.models.checkpoint import load_component, save_component
 
 args = [a for a in sys.argv[1:] if not a.startswith("--")]
 source = Path(args[0])

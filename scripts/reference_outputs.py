@@ -26,10 +26,24 @@ ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "maskcontrol.apps.cli"]
 CASES = {
     "text_only": ["generate", "a person walks forward and waves", "--length", "120", "--seed", "1"],
-    "joint_control": ["generate", "a person walks in a zigzag and waves", "--control",
-                      str(ROOT / "examples/zigzag_wave.json"), "--seed", "2"],
-    "objective": ["generate", "a person walks forward", "--length", "196", "--objective",
-                  str(ROOT / "examples/objectives/obstacle_course.json"), "--seed", "3"],
+    "joint_control": [
+        "generate",
+        "a person walks in a zigzag and waves",
+        "--control",
+        str(ROOT / "examples/zigzag_wave.json"),
+        "--seed",
+        "2",
+    ],
+    "objective": [
+        "generate",
+        "a person walks forward",
+        "--length",
+        "196",
+        "--objective",
+        str(ROOT / "examples/objectives/obstacle_course.json"),
+        "--seed",
+        "3",
+    ],
     "timeline": ["timeline", str(ROOT / "examples/timeline_walk_wave.json"), "--seed", "4"],
 }
 
@@ -39,8 +53,12 @@ def generate_all(flags: list[str]) -> dict[str, np.ndarray]:
     with tempfile.TemporaryDirectory() as scratch:
         for name, command in CASES.items():
             out = Path(scratch) / name
-            subprocess.run([*CLI, *command, "--out", str(out), "--no-video", *flags], check=True, cwd=ROOT,
-                           stdout=subprocess.DEVNULL)
+            subprocess.run(
+                [*CLI, *command, "--out", str(out), "--no-video", *flags],
+                check=True,
+                cwd=ROOT,
+                stdout=subprocess.DEVNULL,
+            )
             joints[name] = np.load(out / "joints.npy")
     return joints
 
@@ -50,7 +68,9 @@ def main() -> int:
     parser.add_argument("action", choices=["save", "compare"])
     parser.add_argument("path", type=Path)
     parser.add_argument("--tolerance", type=float, default=1e-6, help="metres (compare)")
-    parser.add_argument("--flags", nargs=argparse.REMAINDER, default=[], help="extra CLI flags for every case")
+    parser.add_argument(
+        "--flags", nargs=argparse.REMAINDER, default=[], help="extra CLI flags for every case"
+    )
     args = parser.parse_args()
     joints = generate_all(args.flags)
     if args.action == "save":

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.generation.timeline import border_jumps, facing_yaw, parse_part, window_borders
+from maskcontrol.motion import skeleton as sk
 
 BORDER_GAP = 10  # frames next to a span border left out of the "outside" statistics
 

@@ -31,18 +31,20 @@ def _one_thread():
 
 def build_tiny_pipeline(real_features, *, seed: int = 0, with_control: bool = True, train_steps: int = 150):
     """A randomly initialised `tiny` pipeline (all components) with the real clip's feature statistics."""
+    from maskcontrol.generation.pipeline import MaskControlPipeline
     from maskcontrol.models.config import preset
     from maskcontrol.models.control_branch import ControlBranch, ControlConfig
-    from maskcontrol.motion.features import Normalizer
-    from maskcontrol.generation.pipeline import MaskControlPipeline
     from maskcontrol.models.tokenizer import MotionTokenizer
     from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
+    from maskcontrol.motion.features import Normalizer
 
     torch.manual_seed(seed)
     config = preset("tiny")
     normalizer = Normalizer.fit(real_features).with_feature_bias(5.0)
     tokenizer = MotionTokenizer(config.tokenizer)
-    windows = torch.as_tensor(normalizer.normalize(real_features[:192]), dtype=torch.float32).reshape(3, 64, -1)
+    windows = torch.as_tensor(normalizer.normalize(real_features[:192]), dtype=torch.float32).reshape(
+        3, 64, -1
+    )
     tokenizer.train()
     optimizer = torch.optim.Adam(tokenizer.parameters(), lr=3e-3)
     for _ in range(train_steps):  # a short overfit on the real clip, so decoding means something
@@ -53,9 +55,17 @@ def build_tiny_pipeline(real_features, *, seed: int = 0, with_control: bool = Tr
         optimizer.step()
     tokenizer.eval()
     transformer = MaskedTransformer(config.transformer)
-    branch = ControlBranch(ControlConfig(transformer=config.transformer), base=transformer) if with_control else None
+    branch = (
+        ControlBranch(ControlConfig(transformer=config.transformer), base=transformer)
+        if with_control
+        else None
+    )
     return MaskControlPipeline(
-        tokenizer, transformer, ResidualTransformer(config.residual), normalizer, control_branch=branch,
+        tokenizer,
+        transformer,
+        ResidualTransformer(config.residual),
+        normalizer,
+        control_branch=branch,
     )
 
 

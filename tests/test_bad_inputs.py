@@ -32,8 +32,13 @@ MANIFEST = json.loads((CORPUS / "cases.json").read_text(encoding="utf-8"))
 CASES = MANIFEST["cases"]
 BY_ID = {case["id"]: case for case in CASES}
 MAX_MESSAGE = 1000  # characters: a message must stay readable even when the input is huge
-SUBPROCESS_CASES = ["control_nan_position", "text_lone_surrogate", "length_abc", "model_weights_truncated",
-                    "motion_huge_declared_shape"]
+SUBPROCESS_CASES = [
+    "control_nan_position",
+    "text_lone_surrogate",
+    "length_abc",
+    "model_weights_truncated",
+    "motion_huge_declared_shape",
+]
 
 
 # ------------------------------------------------------------------------------------------------ fixtures
@@ -106,18 +111,25 @@ def mutate_model(mutation: str, folder: Path) -> Path:
         "config_format_2": lambda: _edit_config(tok / "config.json", lambda m: m.update(format=2)),
         "weights_truncated": lambda: weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2]),
         "weights_corrupted_header": lambda: weights.write_bytes(
-            weights.read_bytes()[:8] + b"\x00\xff" * 16 + weights.read_bytes()[40:]),
+            weights.read_bytes()[:8] + b"\x00\xff" * 16 + weights.read_bytes()[40:]
+        ),
         "weights_pickle_renamed": lambda: torch.save(_state(weights), weights),
         "weights_empty": lambda: weights.write_bytes(b""),
         "weights_nan": lambda: safetensors.torch.save_file(
-            {k: torch.full_like(v, float("nan")) if v.is_floating_point() else v
-             for k, v in _state(weights).items()}, str(weights)),
+            {
+                k: torch.full_like(v, float("nan")) if v.is_floating_point() else v
+                for k, v in _state(weights).items()
+            },
+            str(weights),
+        ),
         "pipeline_json_array": lambda: (folder / PIPELINE_FILE).write_text("[]"),
         "pipeline_json_non_utf8": lambda: (folder / PIPELINE_FILE).write_bytes(b"\xff{}"),
         "pipeline_text_encoder_number": lambda: (folder / PIPELINE_FILE).write_text(
-            '{"format": 1, "text_encoder": 5}'),
+            '{"format": 1, "text_encoder": 5}'
+        ),
         "normalizer_pickled": lambda: normalizer.write_bytes(
-            _npy(np.array([{"mean": 0}], dtype=object), True)),
+            _npy(np.array([{"mean": 0}], dtype=object), True)
+        ),
         "normalizer_wrong_shape": lambda: normalizer.write_bytes(_npy(np.ones((3, 263), np.float32))),
         "normalizer_strings": lambda: normalizer.write_bytes(_npy(np.full((2, 263), "a"))),
         "normalizer_huge_declared_shape": lambda: normalizer.write_bytes(_huge_header_npy()),
@@ -236,11 +248,8 @@ def _check_line(text: str, expected: str) -> None:
 
 
 def _api_function(name: str):
-    from maskcontrol.generation import control
+    from maskcontrol.generation import control, objectives, pipeline, timeline
     from maskcontrol.motion import io as motion_io
-    from maskcontrol.generation import objectives
-    from maskcontrol.generation import pipeline
-    from maskcontrol.generation import timeline
 
     functions = {
         "load_control": control.load_control,
@@ -316,8 +325,13 @@ def test_subprocess_exit_code_2_and_one_clean_line(case_id, tmp_path, request):
     argv = _fill(case["argv"], prepared.values)
     # Arguments travel as bytes: a lone surrogate becomes the undecodable byte it stands for (b"\xff").
     argv = [os.fsencode(a) for a in argv]
-    result = subprocess.run([os.fsencode(sys.executable), b"-m", b"maskcontrol.apps.cli", *argv], cwd=tmp_path,
-                            capture_output=True, timeout=300, env=_subprocess_env())
+    result = subprocess.run(
+        [os.fsencode(sys.executable), b"-m", b"maskcontrol.apps.cli", *argv],
+        cwd=tmp_path,
+        capture_output=True,
+        timeout=300,
+        env=_subprocess_env(),
+    )
     stderr = result.stderr.decode("utf-8", errors="replace")
     assert result.returncode == 2, stderr[-2000:]
     _check_line(stderr, case["error"])
@@ -329,8 +343,21 @@ def test_non_ascii_text_works(tmp_path, tiny_model_dir, capsys):
     """Accents, CJK, emoji and typographic quotes are text, not bad input."""
     text = "une personne marche vers l’avant, très lentement — 一个人向前走 🚶"
     out = tmp_path / "out"
-    code = main(["generate", text, "--model", str(tiny_model_dir), "--out", str(out), "--no-video",
-                 "--length", "40", "--schedule", "none"])
+    code = main(
+        [
+            "generate",
+            text,
+            "--model",
+            str(tiny_model_dir),
+            "--out",
+            str(out),
+            "--no-video",
+            "--length",
+            "40",
+            "--schedule",
+            "none",
+        ]
+    )
     captured = capsys.readouterr()
     assert code == 0, captured.err
     report = json.loads((out / "report.json").read_text(encoding="utf-8"))

@@ -48,14 +48,49 @@ def _finite_positive(value) -> bool:
 def test_bench_cli_writes_json_and_markdown(tmp_path, tiny_model_dir, tiny_data, monkeypatch, capsys):
     monkeypatch.setitem(schedules.SCHEDULES, "paper", SMALL_PAPER)
     out, md = tmp_path / "bench.json", tmp_path / "bench.md"
-    code = main(["bench", "--model", str(tiny_model_dir), "--data", str(tiny_data), "--samples", "2",
-                 "--length", "64", "--cases", "sparse_pelvis", "--schedules", "paper,fast",
-                 "--batch-sizes", "1,2", "--paper-batch-scale", "0.5", "--threads", "1",
-                 "--out", str(out), "--markdown", str(md)])
+    code = main(
+        [
+            "bench",
+            "--model",
+            str(tiny_model_dir),
+            "--data",
+            str(tiny_data),
+            "--samples",
+            "2",
+            "--length",
+            "64",
+            "--cases",
+            "sparse_pelvis",
+            "--schedules",
+            "paper,fast",
+            "--batch-sizes",
+            "1,2",
+            "--paper-batch-scale",
+            "0.5",
+            "--threads",
+            "1",
+            "--out",
+            str(out),
+            "--markdown",
+            str(md),
+        ]
+    )
     assert code == 0
     result = json.loads(out.read_text())
-    assert {"format", "machine", "model", "data", "settings", "schedules", "cases", "uncontrolled", "results",
-            "vs_paper", "summary", "notes"} <= set(result)
+    assert {
+        "format",
+        "machine",
+        "model",
+        "data",
+        "settings",
+        "schedules",
+        "cases",
+        "uncontrolled",
+        "results",
+        "vs_paper",
+        "summary",
+        "notes",
+    } <= set(result)
     assert result["data"]["samples"] == 2 and result["data"]["lengths"] == [64]
     assert result["cases"]["sparse_pelvis"]["joints"] == ["pelvis"]
     assert 1 <= result["cases"]["sparse_pelvis"]["targets_per_sample"] <= 5
@@ -92,8 +127,15 @@ def test_bench_cli_writes_json_and_markdown(tmp_path, tiny_model_dir, tiny_data,
 
 
 def test_bench_random_preset_with_synthesized_targets_of_clip_lengths():
-    result = bench.bench(preset_name="tiny", samples=2, length=None, cases="dense_pelvis", schedules="fast",
-                         batch_sizes="1,2", progress=None)
+    result = bench.bench(
+        preset_name="tiny",
+        samples=2,
+        length=None,
+        cases="dense_pelvis",
+        schedules="fast",
+        batch_sizes="1,2",
+        progress=None,
+    )
     lengths = result["data"]["sample_lengths"]
     assert result["model"]["random_weights"] and "meaningless" in " ".join(result["notes"])
     assert all(n % sk.UNIT_LENGTH == 0 and sk.MIN_FRAMES <= n <= sk.MAX_FRAMES for n in lengths)
@@ -145,8 +187,12 @@ def test_instrumentation_times_components_and_restores_them(tiny_pipeline):
 
 def _targets(real_features, batch: int) -> torch.Tensor:
     """Reachable targets (batch, 48, 22, 3): 48-frame windows of the real clip, as the decoder places them."""
-    return torch.stack([features_to_joints(torch.as_tensor(real_features[s:s + 48], dtype=torch.float32))
-                        for s in range(0, 40 * batch, 40)])
+    return torch.stack(
+        [
+            features_to_joints(torch.as_tensor(real_features[s : s + 48], dtype=torch.float32))
+            for s in range(0, 40 * batch, 40)
+        ]
+    )
 
 
 def _latent_problem(tiny_pipeline, real_features, batch: int = 1, density: float = 0.25):
@@ -186,7 +232,9 @@ def test_lbfgs_counts_evaluations_and_stops_within_tolerance(tiny_pipeline, real
         calls.append(1)
         return decode(z)
 
-    result = optimize_latent(latent, counted, loss, LatentOptimization(200, "lbfgs"), tolerance=0.3, error_fn=error)
+    result = optimize_latent(
+        latent, counted, loss, LatentOptimization(200, "lbfgs"), tolerance=0.3, error_fn=error
+    )
     assert float(error(decode(result))) <= 0.3
     assert len(calls) < 200  # stopped early
     calls.clear()
@@ -199,8 +247,11 @@ def test_lbfgs_leaves_a_finished_sample_unchanged(tiny_pipeline, real_features):
     latent = torch.randn(latent.shape, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():  # sample 0's targets are its own decoded joints: already within tolerance
         start = decode(latent)
-    control = ControlTensors(torch.cat([start[:1], _targets(real_features, 1)]),
-                             torch.ones(2, 48, 22, dtype=torch.bool), torch.ones(2, 48, 22))
+    control = ControlTensors(
+        torch.cat([start[:1], _targets(real_features, 1)]),
+        torch.ones(2, 48, 22, dtype=torch.bool),
+        torch.ones(2, 48, 22),
+    )
 
     def loss2(joints):
         return joint_target_loss(joints, control)
@@ -208,7 +259,9 @@ def test_lbfgs_leaves_a_finished_sample_unchanged(tiny_pipeline, real_features):
     def error2(joints):
         return max_target_error(joints, control)
 
-    result = optimize_latent(latent, decode, loss2, LatentOptimization(20, "lbfgs"), tolerance=0.01, error_fn=error2)
+    result = optimize_latent(
+        latent, decode, loss2, LatentOptimization(20, "lbfgs"), tolerance=0.01, error_fn=error2
+    )
     assert torch.equal(result[0], latent[0])
     assert loss2(decode(result))[1] < 0.5 * loss2(start)[1]
 

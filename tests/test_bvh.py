@@ -11,11 +11,10 @@ import torch
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
-from maskcontrol.motion import bvh
-
 from maskcontrol import files
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
+from maskcontrol.motion import bvh
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import features_to_joints
 from maskcontrol.motion.kinematics import forward_kinematics
 from maskcontrol.motion.quaternion import qnormalize

@@ -7,12 +7,17 @@ import pytest
 import safetensors.torch
 import torch
 
-from maskcontrol.models import checkpoint
-from maskcontrol.models.checkpoint import load_component, load_training_state, save_component, save_training_state
-from maskcontrol.models.config import ModelConfig, preset
 from maskcontrol.errors import InputError
-from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.generation.unmasking import SamplingConfig, predict_residual_layers, unmask_base_layer
+from maskcontrol.models import checkpoint
+from maskcontrol.models.checkpoint import (
+    load_component,
+    load_training_state,
+    save_component,
+    save_training_state,
+)
+from maskcontrol.models.config import ModelConfig, preset
+from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
 
 CFG = preset("tiny")
@@ -165,8 +170,13 @@ def test_training_state_round_trip(tmp_path):
         opt.step()
         sched.step()
     generator = torch.Generator().manual_seed(5)
-    path = save_training_state(tmp_path / "state.pt", optimizer=opt, scheduler=sched, step=4,
-                               extra={"data_rng": generator.get_state(), "epoch": 1})
+    path = save_training_state(
+        tmp_path / "state.pt",
+        optimizer=opt,
+        scheduler=sched,
+        step=4,
+        extra={"data_rng": generator.get_state(), "epoch": 1},
+    )
     torch.load(path, weights_only=True)  # only tensors and primitive containers inside
     expected = (torch.rand(3), np.random.rand(3), random.random())
 

@@ -11,8 +11,22 @@ from maskcontrol.apps.cli import main
 
 def test_generate_with_control_writes_every_output(tmp_path, tiny_model_dir):
     out = tmp_path / "out"
-    code = main(["generate", "a person walks in a zigzag", "--control", "examples/hand_keyframe.json",
-                 "--model", str(tiny_model_dir), "--out", str(out), "--seed", "3", "--schedule", "none"])
+    code = main(
+        [
+            "generate",
+            "a person walks in a zigzag",
+            "--control",
+            "examples/hand_keyframe.json",
+            "--model",
+            str(tiny_model_dir),
+            "--out",
+            str(out),
+            "--seed",
+            "3",
+            "--schedule",
+            "none",
+        ]
+    )
     assert code == 0
     names = {p.name for p in out.iterdir()}
     assert {"joints.npy", "features.npy", "motion.bvh", "motion.mp4", "top_view.png", "report.json"} <= names
@@ -24,8 +38,19 @@ def test_generate_with_control_writes_every_output(tmp_path, tiny_model_dir):
 
 
 def test_generate_is_reproducible_and_batched(tmp_path, tiny_model_dir):
-    args = ["generate", "a person jumps", "--length", "64", "--model", str(tiny_model_dir), "--no-video",
-            "--num-samples", "2", "--seed", "7"]
+    args = [
+        "generate",
+        "a person jumps",
+        "--length",
+        "64",
+        "--model",
+        str(tiny_model_dir),
+        "--no-video",
+        "--num-samples",
+        "2",
+        "--seed",
+        "7",
+    ]
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
     assert main([*args, "--out", str(tmp_path / "b")]) == 0
     a0, b0 = np.load(tmp_path / "a" / "sample0_joints.npy"), np.load(tmp_path / "b" / "sample0_joints.npy")
@@ -52,10 +77,27 @@ def test_bad_input_exits_2_with_one_line_and_no_files(tmp_path, tiny_model_dir):
     bad.write_text('{"length": 120, "targets": [{"joint": "tail", "frame": 3, "position": [0, 1, 0]}]}')
     out = tmp_path / "out"
     result = subprocess.run(
-        [sys.executable, "-m", "maskcontrol.apps.cli", "generate", "walk", "--control", str(bad), "--model",
-         str(tiny_model_dir), "--out", str(out)],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "maskcontrol.apps.cli",
+            "generate",
+            "walk",
+            "--control",
+            str(bad),
+            "--model",
+            str(tiny_model_dir),
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert result.returncode == 2
-    assert result.stderr.count("\n") == 1 and result.stderr.startswith("error:") and "unknown joint" in result.stderr
+    assert (
+        result.stderr.count("\n") == 1
+        and result.stderr.startswith("error:")
+        and "unknown joint" in result.stderr
+    )
     assert "Traceback" not in result.stderr and not out.exists()

@@ -3,9 +3,15 @@ import json
 import numpy as np
 import pytest
 
-from maskcontrol.motion import skeleton as sk
-from maskcontrol.generation.control import ControlSignal, control_from_spec, control_to_spec, load_control, stack_controls
 from maskcontrol.errors import InputError
+from maskcontrol.generation.control import (
+    ControlSignal,
+    control_from_spec,
+    control_to_spec,
+    load_control,
+    stack_controls,
+)
+from maskcontrol.motion import skeleton as sk
 
 
 def write(tmp_path, obj, name="c.json"):
@@ -53,8 +59,14 @@ def test_npy_with_nan_where_free(tmp_path):
     [
         ({"length": 120, "targets": [{"joint": "tail", "frame": 1, "position": [0, 0, 0]}]}, "unknown joint"),
         ({"length": 120, "targets": [{"joint": 22, "frame": 1, "position": [0, 0, 0]}]}, "out of range"),
-        ({"length": 120, "targets": [{"joint": 0, "frame": 120, "position": [0, 0, 0]}]}, "outside the motion"),
-        ({"length": 120, "targets": [{"joint": 0, "frame": -1, "position": [0, 0, 0]}]}, "outside the motion"),
+        (
+            {"length": 120, "targets": [{"joint": 0, "frame": 120, "position": [0, 0, 0]}]},
+            "outside the motion",
+        ),
+        (
+            {"length": 120, "targets": [{"joint": 0, "frame": -1, "position": [0, 0, 0]}]},
+            "outside the motion",
+        ),
         ({"length": 120, "targets": [{"joint": 0, "frame": 1.5, "position": [0, 0, 0]}]}, "integer frame"),
         ({"length": 120, "targets": [{"joint": 0, "frame": 1, "position": [0, 0]}]}, "3 numbers"),
         ({"length": 120, "targets": [{"joint": 0, "frame": 1, "position": [0, "a", 0]}]}, "must be a number"),
@@ -65,8 +77,14 @@ def test_npy_with_nan_where_free(tmp_path):
         ({"length": 120, "targets": []}, "no targets"),
         ({"length": 120, "targets": "all"}, "must be a list"),
         ({"length": 120, "targets": [5]}, "must be an object"),
-        ({"length": 120, "targets": [{"joint": 0, "frame": 1, "position": [0, 0, 0], "wieght": 1}]}, "unknown field"),
-        ({"length": 120, "targets": [{"joint": 0, "frame": 1, "position": [0, 0, 0], "weight": -1}]}, "positive"),
+        (
+            {"length": 120, "targets": [{"joint": 0, "frame": 1, "position": [0, 0, 0], "wieght": 1}]},
+            "unknown field",
+        ),
+        (
+            {"length": 120, "targets": [{"joint": 0, "frame": 1, "position": [0, 0, 0], "weight": -1}]},
+            "positive",
+        ),
         ([1, 2, 3], "JSON object"),
     ],
 )
@@ -78,7 +96,9 @@ def test_bad_specs_give_one_line_errors(tmp_path, spec, message):
 
 def test_non_finite_json_and_files(tmp_path):
     with pytest.raises(InputError, match="finite"):
-        load_control(write(tmp_path, '{"length": 120, "targets": [{"joint": 0, "frame": 1, "position": [NaN, 0, 0]}]}'))
+        load_control(
+            write(tmp_path, '{"length": 120, "targets": [{"joint": 0, "frame": 1, "position": [NaN, 0, 0]}]}')
+        )
     with pytest.raises(InputError, match="not valid JSON"):
         load_control(write(tmp_path, "{not json"))
     with pytest.raises(InputError, match="nested too deeply"):

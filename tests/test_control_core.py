@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.generation.control import ControlSignal
-from maskcontrol.motion.features import features_to_joints
-from maskcontrol.models.control_branch import ControlBranch, ControlConfig, control_input
 from maskcontrol.generation.generate import decode_latent
 from maskcontrol.generation.logits_optimization import des_embedding, optimize_latent, optimize_logits
 from maskcontrol.generation.schedule import LatentOptimization
 from maskcontrol.generation.targets import ControlTensors, joint_target_loss
+from maskcontrol.models.control_branch import ControlBranch, ControlConfig, control_input
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.motion.features import features_to_joints
 
 
 def random_control(batch: int, frames: int, seed: int = 0):
@@ -109,7 +109,13 @@ def test_controlled_generation_reaches_targets(tiny_pipeline, use_branch):
     dense[:, sk.PELVIS] = np.stack([np.zeros(length), np.full(length, 0.9), np.linspace(0, 1.5, length)], -1)
     signal = ControlSignal.from_dense(dense)
     free = tiny_pipeline(["a person walks"], [length], seed=1, schedule="none", use_control_branch=False)
-    guided = tiny_pipeline(["a person walks"], [length], control=[signal], seed=1, schedule="paper",
-                           use_control_branch=use_branch)
+    guided = tiny_pipeline(
+        ["a person walks"],
+        [length],
+        control=[signal],
+        seed=1,
+        schedule="paper",
+        use_control_branch=use_branch,
+    )
     error = lambda out: np.linalg.norm(out.joints[0, :, sk.PELVIS] - dense[:, sk.PELVIS], axis=-1).mean()
     assert error(guided) < 0.1 and error(guided) < 0.3 * error(free)

@@ -3,8 +3,8 @@ import pytest
 
 from maskcontrol.data.dataset import MotionWindowDataset, TextMotionDataset, parse_text_line, read_split
 from maskcontrol.errors import InputError
-from maskcontrol.motion.features import features_to_joints
 from maskcontrol.motion.feature_layout import FEATURE_DIM
+from maskcontrol.motion.features import features_to_joints
 
 
 def write_layout(root, clips: dict[str, tuple[np.ndarray, list[str]]], split_ids=None):
@@ -26,12 +26,15 @@ def layout(tmp_path, real_features):
     long = real_features.astype(np.float32)  # 199 frames
     short = real_features[:30].astype(np.float32)  # too short: dropped
     clips = {
-        "000001": (long, [
-            "a person walks#a/DET person/NOUN walk/VERB#0.0#0.0",
-            "someone walks forward#someone/PRON walk/VERB forward/ADV#0.0#0.0",
-            "the person turns#the/DET person/NOUN turn/VERB#2.0#5.0",      # frames 40..100: kept
-            "too short segment#too/ADV short/ADJ segment/NOUN#1.0#2.5",    # 30 frames: dropped
-        ]),
+        "000001": (
+            long,
+            [
+                "a person walks#a/DET person/NOUN walk/VERB#0.0#0.0",
+                "someone walks forward#someone/PRON walk/VERB forward/ADV#0.0#0.0",
+                "the person turns#the/DET person/NOUN turn/VERB#2.0#5.0",  # frames 40..100: kept
+                "too short segment#too/ADV short/ADJ segment/NOUN#1.0#2.5",  # 30 frames: dropped
+            ],
+        ),
         "000002": (short, ["tiny clip#tiny/ADJ clip/NOUN#nan#nan"]),
     }
     write_layout(tmp_path, clips, split_ids=["000001", "000002", "missing_id"])

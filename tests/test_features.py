@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import (
     FEATURE_DIM,
     FOOT_CONTACT,

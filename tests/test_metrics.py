@@ -301,7 +301,8 @@ def test_square_task():
 
 def test_constraint_metrics_and_confidence_interval():
     assert M.constraint_metrics([0.0, 0.2, 0.0, 0.4], threshold=0.1) == {
-        "constraint_error": pytest.approx(0.15), "unsuccessful_rate": 0.5
+        "constraint_error": pytest.approx(0.15),
+        "unsuccessful_rate": 0.5,
     }
     values = np.array([1.0, 2.0, 3.0, 4.0])
     mean, half = M.confidence_interval(values)

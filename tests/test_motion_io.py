@@ -10,10 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from maskcontrol.motion import bvh
-
 from maskcontrol import files
 from maskcontrol.errors import InputError
+from maskcontrol.motion import bvh
 from maskcontrol.motion.features import features_to_joints, joints_to_features
 from maskcontrol.motion.io import convert_motion, load_motion, save_motion
 

@@ -62,8 +62,12 @@ CASES = [
         still(offset=(0.3, 0.0, -0.2)),
     ),
     ("height_limit", ob.HeightLimit(sk.HEAD, max_height=HEAD_Y + 0.1), still(), still(offset=(0, 0.5, 0))),
-    ("height_limit_min", ob.HeightLimit("head", min_height=HEAD_Y - 0.1),
-     still(), still(offset=(0, -0.5, 0))),
+    (
+        "height_limit_min",
+        ob.HeightLimit("head", min_height=HEAD_Y - 0.1),
+        still(),
+        still(offset=(0, -0.5, 0)),
+    ),
     (
         "avoid_spheres",
         ob.AvoidSpheres(centers=[[3.0, 1.0, 3.0], [-4.0, 1.0, 0.0]], radii=[1.0, 0.5]),
@@ -106,8 +110,12 @@ CASES = [
         still() * torch.tensor([2.0, 1.0, 1.0], dtype=torch.float64),  # wider: the wrists move apart
     ),
     ("speed_limit", ob.SpeedLimit("all", max_speed=1.0), sliding(0.9), sliding(2.0)),
-    ("acceleration_limit", ob.AccelerationLimit("all", max_acceleration=1.0),
-     sliding(3.0), sliding(0.0, accel=5.0)),
+    (
+        "acceleration_limit",
+        ob.AccelerationLimit("all", max_acceleration=1.0),
+        sliding(3.0),
+        sliding(0.0, accel=5.0),
+    ),
 ]
 IDS = [case[0] for case in CASES]
 
@@ -209,8 +217,10 @@ def test_joint_targets_match_authors_loss_and_control_signal():
     expected = ((joints[:, 3, sk.HEAD] - torch.tensor([0.0, 1.6, 0.5])) ** 2).mean(-1)
     assert torch.allclose(from_signal(joints), expected)
     # targets shorter than the motion leave the extra frames free
-    assert torch.allclose(ob.JointTargets(targets[0, :4], mask[0, :4])(joints[:1]),
-                          ob.JointTargets(targets[0, :4], mask[0, :4])(joints[:1, :4]))
+    assert torch.allclose(
+        ob.JointTargets(targets[0, :4], mask[0, :4])(joints[:1]),
+        ob.JointTargets(targets[0, :4], mask[0, :4])(joints[:1, :4]),
+    )
 
 
 def test_reach_goal_last_valid_frame_per_sample():
@@ -298,8 +308,10 @@ BAD_SPECS = [
     (one({"type": "hand_contact", "joint": "left_wrist", "target": {"x": 1}}), "point [x, y, z]"),
     (one({"type": "speed_limit", "joints": "all", "max_speed": -1}), "max_speed must be >= 0"),
     (one({"type": "overhead_bar", "height": 1, "z": 2, "depth": 0}), "depth must be positive"),
-    (one({"type": "joint_targets", "targets": [{"joint": "head", "frame": 130, "position": [0, 1, 0]}]}),
-     "outside the motion"),
+    (
+        one({"type": "joint_targets", "targets": [{"joint": "head", "frame": 130, "position": [0, 1, 0]}]}),
+        "outside the motion",
+    ),
     (one({"type": "joint_targets", "targets": [{"joint": "head", "frame": 1}]}), "needs 'frame' and"),
     (one({"type": "python", "function": "os:getcwd"}), "disabled"),
     ({"objectives": [good_entry()["objectives"][0]], "length": 0}, "outside 1..4096"),
@@ -320,8 +332,11 @@ def test_bad_specs_give_one_line_input_errors(spec, message):
 def test_bad_files(tmp_path):
     (tmp_path / "bad.json").write_text("{not json\n")
     (tmp_path / "o.txt").write_text("{}")
-    for path, message in [(tmp_path / "bad.json", "not valid JSON"), (tmp_path / "o.txt", ".json"),
-                          (tmp_path / "missing.json", "not found")]:
+    for path, message in [
+        (tmp_path / "bad.json", "not valid JSON"),
+        (tmp_path / "o.txt", ".json"),
+        (tmp_path / "missing.json", "not found"),
+    ]:
         with pytest.raises(InputError, match=message) as error:
             ob.load_objective(path)
         assert "\n" not in str(error.value)
@@ -339,8 +354,9 @@ json_values = st.recursive(
     | st.floats(allow_nan=True, allow_infinity=True)
     | st.text(max_size=8)
     | st.sampled_from(["head", "pelvis", "all", "feet", "left_wrist", "squared", "linear"]),
-    lambda children: st.lists(children, max_size=5)
-    | st.dictionaries(st.text(max_size=6), children, max_size=4),
+    lambda children: (
+        st.lists(children, max_size=5) | st.dictionaries(st.text(max_size=6), children, max_size=4)
+    ),
     max_leaves=20,
 )
 

@@ -13,21 +13,24 @@ import dataclasses
 import math
 
 import numpy as np
-import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from maskcontrol.generation import timeline
-from maskcontrol.motion import skeleton as sk
-from maskcontrol.generation.control import ControlSignal, control_from_spec, control_to_spec
 from maskcontrol.errors import InputError
+from maskcontrol.generation import timeline
+from maskcontrol.generation.control import ControlSignal, control_from_spec, control_to_spec
+from maskcontrol.generation.objectives import OBJECTIVE_TYPES, JointTargets, WeightedSum, objective_from_spec
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import features_to_joints, joints_to_features
 from maskcontrol.motion.kinematics import forward_kinematics
-from maskcontrol.generation.objectives import OBJECTIVE_TYPES, JointTargets, WeightedSum, objective_from_spec
 
-FUZZ = settings(max_examples=150, deadline=None, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+FUZZ = settings(
+    max_examples=150,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 SMALL = settings(max_examples=15, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 
 # ------------------------------------------------------------------------------------------------ strategies
@@ -67,6 +70,7 @@ def maybe(strategy):
 
 
 # ------------------------------------------------------------------------------------------------ 1. fuzzing
+
 
 def rarely(draw, value: dict) -> dict:
     """One time in ten: an unknown key (every parser must name it)."""
@@ -117,22 +121,28 @@ def test_control_parser_raises_only_input_error(spec, length):
 
 def _polygons():
     """A regular polygon (valid), sometimes with a vertex moved anywhere."""
+
     def build(n, radius, cx, cz):
         angles = np.linspace(0, 2 * np.pi, n, endpoint=False)
         return [[cx + radius * float(np.cos(a)), cz + radius * float(np.sin(a))] for a in angles]
+
     return st.builds(build, st.integers(3, 8), st.floats(0.2, 4), st.floats(-2, 2), st.floats(-2, 2))
 
 
 GOOD = {
-    "number": st.floats(0, 5), "coordinate": st.floats(-3, 3),
+    "number": st.floats(0, 5),
+    "coordinate": st.floats(-3, 3),
     "optional_number": st.one_of(st.none(), st.floats(0.1, 3)),
     "optional_coordinate": st.one_of(st.none(), st.floats(-1, 3)),
     "frame": st.integers(-48, 47),
-    "frames": st.one_of(st.none(), st.tuples(st.integers(0, 20), st.one_of(st.none(), st.integers(21, 47)))
-                        .map(list)),
+    "frames": st.one_of(
+        st.none(), st.tuples(st.integers(0, 20), st.one_of(st.none(), st.integers(21, 47))).map(list)
+    ),
     "joint": st.sampled_from(sk.JOINT_NAMES),
-    "joints": st.one_of(st.sampled_from(sorted(sk.BODY_PARTS) + ["all", "feet"]),
-                        st.lists(st.sampled_from(sk.JOINT_NAMES), min_size=1, max_size=4)),
+    "joints": st.one_of(
+        st.sampled_from(sorted(sk.BODY_PARTS) + ["all", "feet"]),
+        st.lists(st.sampled_from(sk.JOINT_NAMES), min_size=1, max_size=4),
+    ),
     "target": st.one_of(st.sampled_from(sk.JOINT_NAMES), st.lists(st.floats(-3, 3), min_size=3, max_size=3)),
     "vec3": st.lists(st.floats(-3, 3), min_size=3, max_size=3),
     "vec2": st.lists(st.floats(-3, 3), min_size=2, max_size=2),
@@ -143,17 +153,25 @@ GOOD = {
     "function": st.sampled_from(["os:getcwd", "no_such_module:f"]),
 }
 WILD = {
-    "number": numbers, "coordinate": numbers, "optional_number": st.one_of(st.none(), numbers),
-    "optional_coordinate": st.one_of(st.none(), numbers), "frame": st.one_of(st.integers(-250, 250), numbers),
+    "number": numbers,
+    "coordinate": numbers,
+    "optional_number": st.one_of(st.none(), numbers),
+    "optional_coordinate": st.one_of(st.none(), numbers),
+    "frame": st.one_of(st.integers(-250, 250), numbers),
     "frames": frames_pair,
     "joint": st.one_of(st.sampled_from(NAMES), st.integers(-3, 25)),
-    "joints": st.one_of(st.sampled_from(NAMES), st.lists(st.sampled_from(NAMES), max_size=4),
-                        st.lists(st.integers(-2, 24), max_size=4)),
+    "joints": st.one_of(
+        st.sampled_from(NAMES),
+        st.lists(st.sampled_from(NAMES), max_size=4),
+        st.lists(st.integers(-2, 24), max_size=4),
+    ),
     "target": st.one_of(st.sampled_from(NAMES), st.integers(-3, 25), vec3),
-    "vec3": vec3, "vec2": st.lists(st.one_of(st.floats(-3, 3), numbers), max_size=3),
+    "vec3": vec3,
+    "vec2": st.lists(st.one_of(st.floats(-3, 3), numbers), max_size=3),
     "points3": st.lists(vec3, max_size=4),
     "polygon": st.one_of(st.none(), st.lists(st.lists(st.floats(-3, 3), min_size=2, max_size=2), max_size=6)),
-    "numbers": st.lists(numbers, max_size=4), "penalty": st.sampled_from(["squared", "linear", "cubic", ""]),
+    "numbers": st.lists(numbers, max_size=4),
+    "penalty": st.sampled_from(["squared", "linear", "cubic", ""]),
     "function": st.sampled_from(["os:getcwd", "no_such_module:f", "not a reference"]),
 }
 
@@ -212,12 +230,16 @@ PARTS = sorted(sk.BODY_PARTS)
 def timeline_entries(draw):
     start = draw(st.floats(0, 6))
     texts = st.sampled_from(["a person walks", "a person waves", " ", "a\u0007b", "é 走"])
-    parts = st.one_of(st.sampled_from(PARTS), st.lists(st.sampled_from(PARTS), max_size=3),
-                      st.sampled_from(NAMES))
+    parts = st.one_of(
+        st.sampled_from(PARTS), st.lists(st.sampled_from(PARTS), max_size=3), st.sampled_from(NAMES)
+    )
     ends = st.one_of(st.floats(0.2, 4).map(lambda d: start + d), st.integers(-5, 250), numbers)
-    entry = {"text": draw(maybe(texts)), "part": draw(maybe(parts)),
-             "start": draw(maybe(st.one_of(st.just(start), st.just(start), st.integers(-5, 200), numbers))),
-             "end": draw(maybe(ends))}
+    entry = {
+        "text": draw(maybe(texts)),
+        "part": draw(maybe(parts)),
+        "start": draw(maybe(st.one_of(st.just(start), st.just(start), st.integers(-5, 200), numbers))),
+        "end": draw(maybe(ends)),
+    }
     if draw(st.sampled_from(range(10))) == 4:
         del entry[draw(st.sampled_from(sorted(entry)))]
     return rarely(draw, entry)
@@ -303,45 +325,83 @@ def test_control_spec_round_trip(spec):
     assert control_to_spec(back) == again
 
 
-joint_sets = st.one_of(st.sampled_from(sorted(sk.BODY_PARTS) + ["feet"]),
-                       st.lists(st.sampled_from(sk.JOINT_NAMES), min_size=1, max_size=4, unique=True))
+joint_sets = st.one_of(
+    st.sampled_from(sorted(sk.BODY_PARTS) + ["feet"]),
+    st.lists(st.sampled_from(sk.JOINT_NAMES), min_size=1, max_size=4, unique=True),
+)
 point3 = st.lists(st.floats(-5, 5), min_size=3, max_size=3)
 penalties = st.sampled_from(["squared", "linear"])
-windows = st.one_of(st.none(), st.tuples(st.integers(0, 20), st.integers(21, 47)).map(list),
-                    st.just([-10, None]))
+windows = st.one_of(
+    st.none(), st.tuples(st.integers(0, 20), st.integers(21, 47)).map(list), st.just([-10, None])
+)
 
 
 @st.composite
 def valid_objective_entries(draw):
-    kind = draw(st.sampled_from(["reach_goal", "height_limit", "avoid_spheres", "speed_limit",
-                                 "feet_on_ground", "hand_contact", "stay_in_region", "joint_targets",
-                                 "acceleration_limit"]))
+    kind = draw(
+        st.sampled_from(
+            [
+                "reach_goal",
+                "height_limit",
+                "avoid_spheres",
+                "speed_limit",
+                "feet_on_ground",
+                "hand_contact",
+                "stay_in_region",
+                "joint_targets",
+                "acceleration_limit",
+            ]
+        )
+    )
     if kind == "reach_goal":
-        entry = {"joint": draw(st.sampled_from(sk.JOINT_NAMES)), "position": draw(point3),
-                 "frame": draw(st.integers(-48, 47)), "tolerance": draw(st.floats(0, 1))}
+        entry = {
+            "joint": draw(st.sampled_from(sk.JOINT_NAMES)),
+            "position": draw(point3),
+            "frame": draw(st.integers(-48, 47)),
+            "tolerance": draw(st.floats(0, 1)),
+        }
     elif kind == "height_limit":
         low = draw(st.floats(-1, 1))
-        entry = {"joints": draw(joint_sets), "min_height": low, "max_height": low + draw(st.floats(0, 2)),
-                 "frames": draw(windows)}
+        entry = {
+            "joints": draw(joint_sets),
+            "min_height": low,
+            "max_height": low + draw(st.floats(0, 2)),
+            "frames": draw(windows),
+        }
     elif kind == "avoid_spheres":
         count = draw(st.integers(1, 3))
-        entry = {"centers": [draw(point3) for _ in range(count)],
-                 "radii": [draw(st.floats(0.05, 2)) for _ in range(count)], "joints": draw(joint_sets)}
+        entry = {
+            "centers": [draw(point3) for _ in range(count)],
+            "radii": [draw(st.floats(0.05, 2)) for _ in range(count)],
+            "joints": draw(joint_sets),
+        }
     elif kind in ("speed_limit", "acceleration_limit"):
         limit = "max_speed" if kind == "speed_limit" else "max_acceleration"
         entry = {"joints": draw(joint_sets), limit: draw(st.floats(0, 20)), "frames": draw(windows)}
     elif kind == "feet_on_ground":
         entry = {"floor": draw(st.floats(-0.5, 0.5)), "tolerance": draw(st.floats(0, 0.2))}
     elif kind == "hand_contact":
-        entry = {"joint": "right_wrist", "target": draw(st.one_of(st.just("left_wrist"), point3)),
-                 "distance": draw(st.floats(0, 0.5))}
+        entry = {
+            "joint": "right_wrist",
+            "target": draw(st.one_of(st.just("left_wrist"), point3)),
+            "distance": draw(st.floats(0, 0.5)),
+        }
     elif kind == "stay_in_region":
-        entry = {"half_size": draw(st.floats(0.1, 5)), "center": draw(st.lists(st.floats(-3, 3), min_size=2,
-                                                                               max_size=2))}
+        entry = {
+            "half_size": draw(st.floats(0.1, 5)),
+            "center": draw(st.lists(st.floats(-3, 3), min_size=2, max_size=2)),
+        }
     else:
-        entry = {"targets": [{"joint": draw(st.sampled_from(sk.JOINT_NAMES)),
-                              "frame": draw(st.integers(0, 47)), "position": draw(point3)}
-                             for _ in range(draw(st.integers(1, 3)))]}
+        entry = {
+            "targets": [
+                {
+                    "joint": draw(st.sampled_from(sk.JOINT_NAMES)),
+                    "frame": draw(st.integers(0, 47)),
+                    "position": draw(point3),
+                }
+                for _ in range(draw(st.integers(1, 3)))
+            ]
+        }
     entry["type"] = kind
     entry["penalty"] = draw(penalties) if kind not in ("joint_targets",) else None
     if entry["penalty"] is None:
@@ -385,20 +445,31 @@ def _smooth_motion(seed: int, frames: int, amplitude: float, speed: float) -> np
     yaw_q = np.stack([np.cos(yaw / 2), 0 * yaw, np.sin(yaw / 2), 0 * yaw], -1)
     tilt_q = np.stack([np.cos(tilt / 2), np.sin(tilt / 2), 0 * tilt, 0 * tilt], -1)
     w1, v1, w2, v2 = yaw_q[:, :1], yaw_q[:, 1:], tilt_q[:, :1], tilt_q[:, 1:]
-    root = np.concatenate([w1 * w2 - (v1 * v2).sum(-1, keepdims=True),
-                           w1 * v2 + w2 * v1 + np.cross(v1, v2)], -1)  # yaw * tilt
+    root = np.concatenate(
+        [w1 * w2 - (v1 * v2).sum(-1, keepdims=True), w1 * v2 + w2 * v1 + np.cross(v1, v2)], -1
+    )  # yaw * tilt
     quats[:, sk.PELVIS] = root
     heading = np.cumsum(rng.uniform(-0.08, 0.08) + 0.05 * np.sin(0.05 * t[:, 0] + rng.uniform(0, 6)))
     step = speed / sk.FPS
-    path = np.stack([np.cumsum(step * np.sin(heading)), 0.9 + 0.05 * np.sin(0.3 * t[:, 0]),
-                     np.cumsum(step * np.cos(heading))], -1) + rng.uniform(-3, 3, size=3) * [1, 0, 1]
+    path = np.stack(
+        [
+            np.cumsum(step * np.sin(heading)),
+            0.9 + 0.05 * np.sin(0.3 * t[:, 0]),
+            np.cumsum(step * np.cos(heading)),
+        ],
+        -1,
+    ) + rng.uniform(-3, 3, size=3) * [1, 0, 1]
     joints = forward_kinematics(torch.as_tensor(quats), torch.as_tensor(path))
     return joints.numpy()
 
 
 @SMALL
-@given(seed=st.integers(0, 2**32 - 1), frames=st.integers(8, 80), amplitude=st.floats(0.0, 1.2),
-       speed=st.floats(0.0, 3.0))
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    frames=st.integers(8, 80),
+    amplitude=st.floats(0.0, 1.2),
+    speed=st.floats(0.0, 3.0),
+)
 def test_features_round_trip_within_1mm(seed, frames, amplitude, speed):
     joints = _smooth_motion(seed, frames, amplitude, speed)
     assert np.isfinite(joints).all()

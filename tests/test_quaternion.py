@@ -77,4 +77,6 @@ def test_euler_round_trip(order):
     # Intrinsic order: the first axis is applied outermost.
     first = euler_to_quat(angles * torch.tensor([1.0, 0.0, 0.0]), order)
     axis = {"X": 1, "Y": 2, "Z": 3}[order[0]]
-    assert torch.allclose(first[:, [c for c in (1, 2, 3) if c != axis]], torch.zeros(100, 2, dtype=torch.float64))
+    assert torch.allclose(
+        first[:, [c for c in (1, 2, 3) if c != axis]], torch.zeros(100, 2, dtype=torch.float64)
+    )

@@ -9,10 +9,8 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from maskcontrol.motion import render
-
-from maskcontrol.motion import skeleton
 from maskcontrol.errors import InputError
+from maskcontrol.motion import render, skeleton
 
 
 def rest_pose() -> np.ndarray:
@@ -157,7 +155,9 @@ def test_targets_with_nan_are_drawn_and_the_current_ones_highlighted(tmp_path: P
     render.render_animation(motion, path, targets=targets)
     frames = read_frames(path)
     faint_purple = on_white(render.TARGET_COLOUR, 0.4)
-    assert all(colour_mask(frame, faint_purple, tolerance=25).sum() >= 8 for frame in frames)  # shown throughout
+    assert all(
+        colour_mask(frame, faint_purple, tolerance=25).sum() >= 8 for frame in frames
+    )  # shown throughout
     purple = [colour_mask(frame, render.TARGET_COLOUR, tolerance=40).sum() for frame in frames]
     assert purple[5] > 2 * purple[4]  # the current frame's target is ringed and linked to its joint
     assert purple[5] > 2 * purple[6]
@@ -170,8 +170,10 @@ def test_obstacles_and_regions_are_drawn(tmp_path: Path) -> None:
         motion,
         path,
         camera="fixed",
-        obstacles=[{"type": "sphere", "center": [1.0, 0.5, 1.0], "radius": 0.3},
-                   {"type": "box", "min": [-1.5, 0.0, 0.5], "max": [-1.0, 1.0, 1.0]}],
+        obstacles=[
+            {"type": "sphere", "center": [1.0, 0.5, 1.0], "radius": 0.3},
+            {"type": "box", "min": [-1.5, 0.0, 0.5], "max": [-1.0, 1.0, 1.0]},
+        ],
         regions=[[[0.5, -1.0], [1.5, -1.0], [1.5, -0.5], [0.5, -0.5]]],
     )
     plain = tmp_path / "plain.gif"
@@ -185,13 +187,17 @@ def test_obstacles_and_regions_are_drawn(tmp_path: Path) -> None:
 
 def test_an_obstacle_between_camera_and_body_covers_it_and_one_beyond_does_not(tmp_path: Path) -> None:
     pose = translated(np.zeros((1, 3)))
-    towards_camera = render._Camera.looking_at(np.zeros(3), 1.0).eye  # unit vector from the body to the camera
+    towards_camera = render._Camera.looking_at(
+        np.zeros(3), 1.0
+    ).eye  # unit vector from the body to the camera
     look_at = np.array([0.0, render.FOLLOW_LOOK_AT_HEIGHT, 0.0])
     limb_pixels = {}
     for name, side in (("plain", None), ("in_front", 2.0), ("beyond", -2.0)):
-        obstacles = [] if side is None else [
-            {"type": "sphere", "center": (look_at + side * towards_camera).tolist(), "radius": 0.6}
-        ]
+        obstacles = (
+            []
+            if side is None
+            else [{"type": "sphere", "center": (look_at + side * towards_camera).tolist(), "radius": 0.6}]
+        )
         path = tmp_path / f"{name}.gif"
         render.render_animation(pose, path, obstacles=obstacles)
         frame = read_frames(path)[0]
@@ -219,11 +225,17 @@ def test_geometry_behind_the_camera_is_cut_at_the_near_plane() -> None:
     camera = render._Camera.looking_at(np.zeros(3), 5.0)
     towards_eye = camera.eye / np.linalg.norm(camera.eye)
     # One segment from the look-at point to 2 m behind the camera, one wholly behind it.
-    segments = np.array([[np.zeros(3), camera.eye + 2.0 * towards_eye],
-                         [camera.eye + towards_eye, camera.eye + 2.0 * towards_eye]])
+    segments = np.array(
+        [
+            [np.zeros(3), camera.eye + 2.0 * towards_eye],
+            [camera.eye + towards_eye, camera.eye + 2.0 * towards_eye],
+        ]
+    )
     projected = render._project_segments(camera, segments)
     assert projected.shape == (1, 2, 2)
-    np.testing.assert_allclose(projected[0, 0], [0.0, 0.0], atol=1e-9)  # the look-at point is the image centre
+    np.testing.assert_allclose(
+        projected[0, 0], [0.0, 0.0], atol=1e-9
+    )  # the look-at point is the image centre
     assert np.isfinite(projected).all()
     points = render._project_points(camera, np.stack([np.zeros(3), camera.eye + towards_eye]))
     assert np.isfinite(points[0]).all() and np.isnan(points[1]).all()
@@ -252,7 +264,9 @@ BAD_ANIMATION_ARGUMENTS = [
     pytest.param({"targets": np.zeros((2, 22, 3))}, id="targets-wrong-length"),
     pytest.param({"targets": np.full((3, 22, 3), np.inf)}, id="inf-targets"),
     pytest.param({"obstacles": [{"type": "cone"}]}, id="unknown-obstacle"),
-    pytest.param({"obstacles": [{"type": "sphere", "center": [0, 1, 0], "radius": -1}]}, id="negative-radius"),
+    pytest.param(
+        {"obstacles": [{"type": "sphere", "center": [0, 1, 0], "radius": -1}]}, id="negative-radius"
+    ),
     pytest.param({"obstacles": [{"type": "sphere", "center": [0, 1], "radius": 1}]}, id="2d-center"),
     pytest.param({"obstacles": [{"type": "box", "min": [1, 1, 1], "max": [0, 2, 2]}]}, id="inverted-box"),
     pytest.param({"regions": [[[0, 0], [1, 0]]]}, id="two-point-region"),

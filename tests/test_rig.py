@@ -54,7 +54,10 @@ def check_folder(folder, *, prefix="") -> dict:
     assert (by_position - by_rotation).norm(dim=-1).max() < 1e-3  # the feature channels agree within 1 mm
     motion = np.load(folder / f"{prefix}motion.npz")
     np.testing.assert_allclose(motion["global_positions"], joints, atol=1e-5)
-    assert motion["local_rotations"].shape == (len(joints), 22, 4) and motion["foot_contacts"].shape == (len(joints), 4)
+    assert motion["local_rotations"].shape == (len(joints), 22, 4) and motion["foot_contacts"].shape == (
+        len(joints),
+        4,
+    )
     assert float(motion["fps"]) == sk.FPS and list(motion["parents"]) == list(sk.PARENTS)
     assert "Branch" not in (folder / f"{prefix}motion.bvh").read_text()  # one rotation per joint
     return json.loads((folder / f"{prefix}report.json").read_text())
@@ -67,7 +70,9 @@ def test_canonical_rig_reproduces_the_real_clip(real_joints):
     rig = canonical_rig()
     root, rotations = fit_rig(rig, torch.as_tensor(real_joints))
     positions, _ = forward_kinematics(torch.as_tensor(rig.offsets), root, rotations)
-    assert (positions.numpy() - real_joints).max() < 2e-5 and np.abs(positions.numpy() - real_joints).max() < 2e-5
+    assert (positions.numpy() - real_joints).max() < 2e-5 and np.abs(
+        positions.numpy() - real_joints
+    ).max() < 2e-5
     np.testing.assert_allclose(rig.bone_lengths[1:], sk.BONE_LENGTHS[1:], atol=1e-6)
     assert rig.scale == pytest.approx(1.0)
 
@@ -77,11 +82,15 @@ def test_rig_bvh_round_trip_and_resampling(real_joints):
     root, rotations = fit_rig(rig, torch.as_tensor(real_joints))
     motion = RigMotion(rig, root.numpy(), rotations.numpy())
     np.testing.assert_allclose(text_joints(rig_bvh_text(motion)), motion.joints(), atol=1e-5)
-    np.testing.assert_allclose(text_joints(rig_bvh_text(motion, units="cm")) / 100, motion.joints(), atol=1e-5)
+    np.testing.assert_allclose(
+        text_joints(rig_bvh_text(motion, units="cm")) / 100, motion.joints(), atol=1e-5
+    )
     at_30 = parse_bvh(rig_bvh_text(motion, fps=30))
     assert at_30.fps == 30 and len(at_30.values) == int((len(real_joints) - 1) / 20 * 30) + 1
     joints_30 = text_joints(rig_bvh_text(motion, fps=30))
-    np.testing.assert_allclose(joints_30[::3], motion.joints()[::2][: len(joints_30[::3])], atol=1e-4)  # same times
+    np.testing.assert_allclose(
+        joints_30[::3], motion.joints()[::2][: len(joints_30[::3])], atol=1e-4
+    )  # same times
     assert len(at_30.joints) == sk.NUM_JOINTS  # no helper bones
 
 
@@ -101,8 +110,11 @@ def test_user_skeleton_from_bvh(tmp_path, real_joints):
 @pytest.mark.parametrize(
     ("content", "message"),
     [
-        ("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n}\nMOTION\nFrames: 0\n"
-         "Frame Time: 0.05\n", "no joint found"),
+        (
+            "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n}\nMOTION\nFrames: 0\n"
+            "Frame Time: 0.05\n",
+            "no joint found",
+        ),
         ("not a bvh", "is not a BVH file"),
         ("", "is not a BVH file"),
     ],
@@ -114,8 +126,24 @@ def test_bad_skeleton_files_get_one_line_errors(tmp_path, tiny_model_dir, conten
         load_rig(path)
     out = tmp_path / "out"
     result = subprocess.run(
-        [sys.executable, "-m", "maskcontrol", "generate", "a person walks", "--model", str(tiny_model_dir),
-         "--skeleton", str(path), "--out", str(out), "--no-video"], capture_output=True, text=True, timeout=300)
+        [
+            sys.executable,
+            "-m",
+            "maskcontrol",
+            "generate",
+            "a person walks",
+            "--model",
+            str(tiny_model_dir),
+            "--skeleton",
+            str(path),
+            "--out",
+            str(out),
+            "--no-video",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 2 and result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
     assert not out.exists()
     with pytest.raises(InputError, match="must be a .bvh"):
@@ -141,7 +169,9 @@ def test_rig_solve_meets_targets_plants_feet_and_keeps_the_floor(real_joints):
     mask[0, ::10, sk.RIGHT_WRIST] = True
     targets[0, :, sk.RIGHT_WRIST] = motion[:, sk.RIGHT_WRIST] + torch.tensor([0.0, 0.1, 0.05])
     control = ControlTensors(targets, mask, torch.ones(1, frames, 22))
-    solution = solve_rig(rig, motion[None], features, lengths, control=control, config=RigSolveConfig(iterations=150))
+    solution = solve_rig(
+        rig, motion[None], features, lengths, control=control, config=RigSolveConfig(iterations=150)
+    )
     joints = solution.joints[0]
     assert (joints - targets[0]).norm(dim=-1)[mask[0]].max() < 0.01  # on its targets
     assert float(joints[..., 1].min()) > -0.005  # not through the floor
@@ -149,9 +179,15 @@ def test_rig_solve_meets_targets_plants_feet_and_keeps_the_floor(real_joints):
     assert lengths_over_time.std(0).max() < 1e-5  # rigid
     contacts = solution.contacts[0]
     planted = contacts[1:] & contacts[:-1]
-    slip = (joints[1:, list(CONTACT_JOINTS)][..., [0, 2]] - joints[:-1, list(CONTACT_JOINTS)][..., [0, 2]]).norm(dim=-1)
-    before = (motion[1:, list(CONTACT_JOINTS)][..., [0, 2]] - motion[:-1, list(CONTACT_JOINTS)][..., [0, 2]]).norm(dim=-1)
-    assert planted.any() and slip[planted].mean() < 0.25 * before[planted].mean()  # contact frames keep the foot still
+    slip = (
+        joints[1:, list(CONTACT_JOINTS)][..., [0, 2]] - joints[:-1, list(CONTACT_JOINTS)][..., [0, 2]]
+    ).norm(dim=-1)
+    before = (
+        motion[1:, list(CONTACT_JOINTS)][..., [0, 2]] - motion[:-1, list(CONTACT_JOINTS)][..., [0, 2]]
+    ).norm(dim=-1)
+    assert (
+        planted.any() and slip[planted].mean() < 0.25 * before[planted].mean()
+    )  # contact frames keep the foot still
 
 
 def test_foot_contacts_need_the_channel_a_low_foot_and_a_slow_one():
@@ -197,8 +233,14 @@ def test_every_file_is_one_rigid_motion(tmp_path, tiny_model_dir):
     runs = {
         "text": ["generate", "a person walks", "--length", "60"],
         "control": ["generate", "a person walks in a zigzag", "--control", f"{EXAMPLES}/zigzag_wave.json"],
-        "objective": ["generate", "a person walks", "--length", "64", "--objective",
-                      f"{EXAMPLES}/objectives/stay_in_square.json"],
+        "objective": [
+            "generate",
+            "a person walks",
+            "--length",
+            "64",
+            "--objective",
+            f"{EXAMPLES}/objectives/stay_in_square.json",
+        ],
         "timeline": ["timeline", f"{EXAMPLES}/timeline_walk_wave.json"],
     }
     for name, argv in runs.items():
@@ -207,8 +249,10 @@ def test_every_file_is_one_rigid_motion(tmp_path, tiny_model_dir):
         assert report["rig_solve"] and report["bone_length_deviation_m"] < 1e-4
     control = json.loads((tmp_path / "control" / "report.json").read_text())
     assert control["control_error"]["mean_cm"] < 2.0 and "control_error_before_rig_solve" in control
-    assert control["unmet_targets"]["count"] == len(control["unmet_targets"]["targets"]) or \
-        control["unmet_targets"]["count"] > 50
+    assert (
+        control["unmet_targets"]["count"] == len(control["unmet_targets"]["targets"])
+        or control["unmet_targets"]["count"] > 50
+    )
     objective = json.loads((tmp_path / "objective" / "report.json").read_text())["objective"]
     assert set(objective) == {"after", "before_optimisation"} and "terms" in objective["after"]
 
@@ -220,15 +264,45 @@ def test_user_skeleton_scaled_and_its_targets(tmp_path, tiny_model_dir, real_joi
     skeleton = tmp_path / "big.bvh"
     skeleton.write_text(rig_bvh_text(RigMotion(big, root.numpy(), rotations.numpy()), units="cm"))
     control = tmp_path / "control.json"
-    control.write_text(json.dumps({"length": 80, "targets": [
-        {"joint": "pelvis", "frames": [0, 40, 79], "positions": [[0, 1.05, 0], [0.3, 1.05, 1.2], [0.6, 1.05, 2.4]]},
-        {"joint": "right_wrist", "frame": 40, "position": [0.1, 1.5, 1.5]}]}))
+    control.write_text(
+        json.dumps(
+            {
+                "length": 80,
+                "targets": [
+                    {
+                        "joint": "pelvis",
+                        "frames": [0, 40, 79],
+                        "positions": [[0, 1.05, 0], [0.3, 1.05, 1.2], [0.6, 1.05, 2.4]],
+                    },
+                    {"joint": "right_wrist", "frame": 40, "position": [0.1, 1.5, 1.5]},
+                ],
+            }
+        )
+    )
     out = tmp_path / "out"
-    assert main(["generate", "a person walks forward", "--control", str(control), "--skeleton", str(skeleton),
-                 "--model", str(tiny_model_dir), "--no-video", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "generate",
+                "a person walks forward",
+                "--control",
+                str(control),
+                "--skeleton",
+                str(skeleton),
+                "--model",
+                str(tiny_model_dir),
+                "--no-video",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     report = check_folder(out)
     joints = np.load(out / "joints.npy")
-    np.testing.assert_allclose(sk.bone_lengths(joints)[0, 1:], big.bone_lengths[1:], atol=1e-4)  # the user's bones
+    np.testing.assert_allclose(
+        sk.bone_lengths(joints)[0, 1:], big.bone_lengths[1:], atol=1e-4
+    )  # the user's bones
     assert report["control_error"]["max_cm"] < 2.0  # targets met on the user's skeleton
     assert report["skeleton"][sk.PELVIS] == "Hips"
     text = (out / "motion.bvh").read_text()
@@ -241,30 +315,100 @@ def test_length_is_kept_exactly_with_targets_at_every_frame(tmp_path, tiny_model
     path = tmp_path / "every_frame.npy"
     np.save(path, dense)
     out = tmp_path / "out"
-    assert main(["generate", "a person walks", "--control", str(path), "--model", str(tiny_model_dir),
-                 "--no-video", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "generate",
+                "a person walks",
+                "--control",
+                str(path),
+                "--model",
+                str(tiny_model_dir),
+                "--no-video",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert np.load(out / "joints.npy").shape == (102, 22, 3)
-    assert main(["generate", "a person walks", "--length", "102", "--model", str(tiny_model_dir), "--no-video",
-                 "--out", str(tmp_path / "free")]) == 0
+    assert (
+        main(
+            [
+                "generate",
+                "a person walks",
+                "--length",
+                "102",
+                "--model",
+                str(tiny_model_dir),
+                "--no-video",
+                "--out",
+                str(tmp_path / "free"),
+            ]
+        )
+        == 0
+    )
     assert np.load(tmp_path / "free" / "joints.npy").shape == (102, 22, 3)
 
 
 def test_no_finish_is_the_decoder_motion(tmp_path, tiny_model_dir):
     out = tmp_path / "raw"
-    assert main(["generate", "a person walks", "--length", "60", "--no-finish", "--model", str(tiny_model_dir),
-                 "--no-video", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "generate",
+                "a person walks",
+                "--length",
+                "60",
+                "--no-finish",
+                "--model",
+                str(tiny_model_dir),
+                "--no-video",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     report = json.loads((out / "report.json").read_text())
     assert not report["rig_solve"] and not (out / "motion.npz").exists()
-    assert main(["generate", "walk", "--no-finish", "--skeleton", "x.bvh", "--model", str(tiny_model_dir),
-                 "--out", str(tmp_path / "bad")]) == 2
+    assert (
+        main(
+            [
+                "generate",
+                "walk",
+                "--no-finish",
+                "--skeleton",
+                "x.bvh",
+                "--model",
+                str(tiny_model_dir),
+                "--out",
+                str(tmp_path / "bad"),
+            ]
+        )
+        == 2
+    )
 
 
 def test_output_files_follow_the_umask(tmp_path, tiny_model_dir):
     previous = os.umask(0o022)
     try:
         out = tmp_path / "out"
-        assert main(["generate", "a person walks", "--length", "48", "--model", str(tiny_model_dir),
-                     "--out", str(out)]) == 0
+        assert (
+            main(
+                [
+                    "generate",
+                    "a person walks",
+                    "--length",
+                    "48",
+                    "--model",
+                    str(tiny_model_dir),
+                    "--out",
+                    str(out),
+                ]
+            )
+            == 0
+        )
     finally:
         os.umask(previous)
     modes = {p.name: p.stat().st_mode & 0o777 for p in out.iterdir()}

@@ -287,7 +287,9 @@ def test_cache_file_round_trip(tmp_path):
     encoder = Counting()
     second = CachedTextEncoder(encoder)
     second.load(tmp_path / "cache.pt")
-    assert torch.equal(second.encode(["someone jumps"]), first.encode(["someone jumps"])) and encoder.calls == 0
+    assert (
+        torch.equal(second.encode(["someone jumps"]), first.encode(["someone jumps"])) and encoder.calls == 0
+    )
     (tmp_path / "bad.pt").write_bytes(b"garbage")
     with pytest.raises(InputError):
         second.load(tmp_path / "bad.pt")

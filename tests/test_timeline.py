@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from maskcontrol.motion import skeleton as sk
-from maskcontrol.generation import timeline as tl
 from maskcontrol.errors import InputError
+from maskcontrol.generation import timeline as tl
 from maskcontrol.generation.pipeline import MotionOutput
+from maskcontrol.motion import skeleton as sk
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -381,7 +381,9 @@ def test_timeline_on_tiny_pipeline(tiny_pipeline):
         tiny_pipeline, frames_spec(130, walk, entry("a person waves", "right_arm", 40, 90)), seed=3
     )
     assert base.joints.shape == both.joints.shape == (130, 22, 3) and both.features.shape == (130, 263)
-    drift = kept_drift(both.stitched, base.stitched, sk.RIGHT_ARM, 40, 90)  # the windows, before the rig solve
+    drift = kept_drift(
+        both.stitched, base.stitched, sk.RIGHT_ARM, 40, 90
+    )  # the windows, before the rig solve
     # Random tiny weights, `fast` schedule: measured mean 2.8 cm, p95 8.3 cm (paper schedule: ~1 cm mean).
     assert drift.mean() < 0.06 and np.percentile(drift, 95) < 0.15
     report = both.entries[1]["passes"][0]
@@ -417,7 +419,9 @@ def test_edit_keeps_the_other_parts(tiny_pipeline, real_joints):
     assert drift.mean() < 0.06  # measured 2.4 cm with `fast` on random weights
     assert result.report["kept_error"]["mean_cm"] == pytest.approx(drift.mean() * 100, abs=0.01)
     assert [len(w["passes"]) for w in result.report["windows"]] == [1, 0]  # the span lies in window 0
-    np.testing.assert_allclose(result.joints[130:], world[130:], atol=0.01)  # untouched window: the input (1 cm)
+    np.testing.assert_allclose(
+        result.joints[130:], world[130:], atol=0.01
+    )  # untouched window: the input (1 cm)
     assert result.report["kept_error_against"] == "input"
     with pytest.raises(InputError, match="keeps nothing"):
         tl.edit_motion(tiny_pipeline, world, "whole_body", "walks")

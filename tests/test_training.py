@@ -19,12 +19,12 @@ import pytest
 import safetensors.torch
 import torch
 
-from maskcontrol.models.checkpoint import load_component
 from maskcontrol.apps.cli import main as cli_main
-from maskcontrol.models.config import preset
 from maskcontrol.errors import InputError
-from maskcontrol.training.stages import TokenizerStage, TransformerStage
+from maskcontrol.models.checkpoint import load_component
+from maskcontrol.models.config import preset
 from maskcontrol.models.tokenizer import MotionTokenizer
+from maskcontrol.models.transformer import MaskedTransformer
 from maskcontrol.training.loop import (
     DUMP_RANK_STATE_ENV,
     Distributed,
@@ -33,16 +33,23 @@ from maskcontrol.training.loop import (
     fit,
     training_state_path,
 )
-from maskcontrol.models.transformer import MaskedTransformer
+from maskcontrol.training.stages import TokenizerStage, TransformerStage
 
 CPU = Distributed(device=torch.device("cpu"))
 # (start, end) frames of the real 199-frame clip: 8 training clips, 2 validation clips.
 TRAIN_CROPS = [(0, 199), (10, 180), (30, 199), (0, 150), (20, 140), (5, 120), (60, 199), (40, 190)]
 VAL_CROPS = [(50, 199), (15, 130)]
 CAPTIONS = [
-    "a person walks forward", "someone walks and turns", "a man steps ahead slowly", "the person walks",
-    "a person strides forward", "someone moves ahead", "a man walks then stops", "the person paces forward",
-    "a person walks to the left", "someone walks quickly",
+    "a person walks forward",
+    "someone walks and turns",
+    "a man steps ahead slowly",
+    "the person walks",
+    "a person strides forward",
+    "someone moves ahead",
+    "a man walks then stops",
+    "the person paces forward",
+    "a person walks to the left",
+    "someone walks quickly",
 ]
 SUBPROCESS_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
 
@@ -88,8 +95,14 @@ def train(task, out_dir: Path, steps: int, *, resume: bool = False, **overrides)
     """fit() on CPU; returns the logged training losses (averages over log_every steps)."""
     losses: list[float] = []
     config = TrainConfig(steps=steps, **overrides)
-    fit(task, config, out_dir, resume=resume, distributed=CPU,
-        progress=lambda step, total, logged: losses.append(logged["loss"]))
+    fit(
+        task,
+        config,
+        out_dir,
+        resume=resume,
+        distributed=CPU,
+        progress=lambda step, total, logged: losses.append(logged["loss"]),
+    )
     return losses
 
 
@@ -98,8 +111,9 @@ def trained_tokenizer(tmp_path_factory, data_dir) -> tuple[Path, list[float]]:
     """A model folder with a tokenizer trained 40 steps, and its logged losses."""
     model_dir = tmp_path_factory.mktemp("model")
     torch.set_num_threads(1)
-    losses = train(tokenizer_task(data_dir, model_dir), model_dir / "tokenizer", 40, save_every=20,
-                   **TOKENIZER_FIT)
+    losses = train(
+        tokenizer_task(data_dir, model_dir), model_dir / "tokenizer", 40, save_every=20, **TOKENIZER_FIT
+    )
     return model_dir, losses
 
 
@@ -168,8 +182,13 @@ def test_resume_in_a_new_task_is_bit_identical(stage, trained_tokenizer, data_di
     model_dir, _ = trained_tokenizer
     steps, save_every, crash_at = 14, 5, 12  # checkpoints at 5 and 10; the crash loses steps 11 and 12
     # Resuming at step 10 lands inside the warm-up and before a milestone: the schedule must resume too.
-    options = {**(TOKENIZER_FIT if stage == "tokenizer" else TRANSFORMER_FIT), "log_every": 1,
-               "warmup_steps": 16, "milestones": (12,), "gamma": 0.5}
+    options = {
+        **(TOKENIZER_FIT if stage == "tokenizer" else TRANSFORMER_FIT),
+        "log_every": 1,
+        "warmup_steps": 16,
+        "milestones": (12,),
+        "gamma": 0.5,
+    }
     cls = MotionTokenizer if stage == "tokenizer" else MaskedTransformer
 
     def new_task(run: str, seed: int):
@@ -190,8 +209,10 @@ def test_resume_in_a_new_task_is_bit_identical(stage, trained_tokenizer, data_di
     resumed = new_task("b", seed=1)
     fit(resumed, config, tmp_path / "b" / stage, resume=True, distributed=CPU)
     assert_same_state(reference.module.state_dict(), resumed.module.state_dict())
-    assert_same_state(load_component(cls, tmp_path / "a" / stage).state_dict(),
-                      load_component(cls, tmp_path / "b" / stage).state_dict())
+    assert_same_state(
+        load_component(cls, tmp_path / "a" / stage).state_dict(),
+        load_component(cls, tmp_path / "b" / stage).state_dict(),
+    )
 
 
 # ------------------------------------------------------------------------------------------- subprocesses
@@ -200,14 +221,32 @@ def test_resume_in_a_new_task_is_bit_identical(stage, trained_tokenizer, data_di
 def cli_train(data_dir: Path, model_dir: Path, *extra: str) -> list[str]:
     """Arguments of `maskcontrol train tokenizer` on the test data (tiny preset, CPU)."""
     return [
-        "train", "tokenizer", "--data", str(data_dir), "--model", str(model_dir), "--preset", "tiny",
-        "--batch-size", "8", "--lr", "2e-3", "--eval-every", "0", "--log-every", "1000",
-        "--device", "cpu", *extra,
+        "train",
+        "tokenizer",
+        "--data",
+        str(data_dir),
+        "--model",
+        str(model_dir),
+        "--preset",
+        "tiny",
+        "--batch-size",
+        "8",
+        "--lr",
+        "2e-3",
+        "--eval-every",
+        "0",
+        "--log-every",
+        "1000",
+        "--device",
+        "cpu",
+        *extra,
     ]
 
 
 def subprocess_env(**extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_PORT")}
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_PORT")
+    }
     return {**env, **SUBPROCESS_ENV, **extra}
 
 
@@ -218,8 +257,12 @@ def test_cli_resume_after_kill_9_is_bit_identical(data_dir, tmp_path):
     python = [sys.executable, "-m", "maskcontrol.apps.cli"]
     log = tmp_path / "victim.log"
     with log.open("wb") as sink:
-        victim = subprocess.Popen([*python, *cli_train(data_dir, tmp_path / "run", *steps)], env=subprocess_env(),
-                                  stdout=sink, stderr=subprocess.STDOUT)
+        victim = subprocess.Popen(
+            [*python, *cli_train(data_dir, tmp_path / "run", *steps)],
+            env=subprocess_env(),
+            stdout=sink,
+            stderr=subprocess.STDOUT,
+        )
     state_file = training_state_path(tmp_path / "run" / "tokenizer")
     deadline = time.monotonic() + 120
     while not state_file.exists():
@@ -234,8 +277,12 @@ def test_cli_resume_after_kill_9_is_bit_identical(data_dir, tmp_path):
     killed_at = torch.load(state_file, weights_only=True)["step"]
     assert 5 <= killed_at < 30 and killed_at % 5 == 0
 
-    resumed = subprocess.Popen([*python, *cli_train(data_dir, tmp_path / "run", *steps, "--resume")],
-                               env=subprocess_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    resumed = subprocess.Popen(
+        [*python, *cli_train(data_dir, tmp_path / "run", *steps, "--resume")],
+        env=subprocess_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     try:
         assert cli_main(cli_train(data_dir, tmp_path / "ref", *steps)) == 0  # meanwhile: the reference
     finally:
@@ -262,11 +309,21 @@ def test_torchrun_two_processes_end_identical(data_dir, tmp_path):
     dump = tmp_path / "ranks"
     torchrun = Path(sys.executable).with_name("torchrun")
     launcher = [str(torchrun)] if torchrun.is_file() else [sys.executable, "-m", "torch.distributed.run"]
-    command = [*launcher, "--nproc_per_node", "2", "--master_addr", "127.0.0.1", "--master_port",
-               str(free_port()), "-m", "maskcontrol.apps.cli",
-               *cli_train(data_dir, tmp_path / "m", "--steps", "8", "--save-every", "4", "--warmup", "2")]
-    done = subprocess.run(command, env=subprocess_env(**{DUMP_RANK_STATE_ENV: str(dump)}), capture_output=True,
-                          timeout=180)  # ranks out of step would hang in a collective
+    command = [
+        *launcher,
+        "--nproc_per_node",
+        "2",
+        "--master_addr",
+        "127.0.0.1",
+        "--master_port",
+        str(free_port()),
+        "-m",
+        "maskcontrol.apps.cli",
+        *cli_train(data_dir, tmp_path / "m", "--steps", "8", "--save-every", "4", "--warmup", "2"),
+    ]
+    done = subprocess.run(
+        command, env=subprocess_env(**{DUMP_RANK_STATE_ENV: str(dump)}), capture_output=True, timeout=180
+    )  # ranks out of step would hang in a collective
     assert done.returncode == 0, done.stderr.decode()[-3000:]
     rank0 = safetensors.torch.load_file(dump / "rank0.safetensors")
     rank1 = safetensors.torch.load_file(dump / "rank1.safetensors")

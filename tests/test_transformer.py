@@ -4,13 +4,13 @@ import math
 import pytest
 import torch
 
-from maskcontrol.models.config import preset
 from maskcontrol.generation.unmasking import (
     SamplingConfig,
     predict_residual_layers,
     top_k_filter,
     unmask_base_layer,
 )
+from maskcontrol.models.config import preset
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
 from maskcontrol.training.losses import (
     bert_corrupt,
@@ -142,8 +142,9 @@ def test_padding_is_ignored():
         b = model(other[..., 0], cond, lengths)
         torch.testing.assert_close(a[real], b[real], rtol=0, atol=1e-6)
         q = torch.tensor([2, 1, 2])
-        torch.testing.assert_close(res(codes, cond, lengths, q=q)[real], res(other, cond, lengths, q=q)[real],
-                                   rtol=0, atol=1e-6)
+        torch.testing.assert_close(
+            res(codes, cond, lengths, q=q)[real], res(other, cond, lengths, q=q)[real], rtol=0, atol=1e-6
+        )
         # Without lengths, padding comes from the ids: -1 (or PAD) at pads gives the same logits.
         ids = codes[..., 0].masked_fill(pads, -1)
         torch.testing.assert_close(model(ids, cond)[real], a[real], rtol=0, atol=1e-6)
@@ -273,8 +274,13 @@ def test_generate_base_ids_lengths_and_reproducibility():
     assert torch.equal(ids, again)
     other = unmask_base_layer(model, cond, lengths, five, generator=torch.Generator().manual_seed(1))
     assert not torch.equal(ids, other)
-    one_step = unmask_base_layer(model, cond, [10, 4, 7], SamplingConfig(steps=1, cond_scale=1.0),
-                                 generator=torch.Generator().manual_seed(0))
+    one_step = unmask_base_layer(
+        model,
+        cond,
+        [10, 4, 7],
+        SamplingConfig(steps=1, cond_scale=1.0),
+        generator=torch.Generator().manual_seed(0),
+    )
     assert (one_step[valid] >= 0).all() and (one_step[~valid] == -1).all()
     assert model.training  # the sampler restores the mode it found
     with pytest.raises(ValueError, match="lengths_tokens"):
@@ -339,8 +345,14 @@ def test_generation_restores_every_submodules_mode():
     wrapper = ControlledTransformer(base, branch)  # nn.Module starts in training mode
     assert wrapper.training and not base.training
     control = torch.zeros(2, 4, base.config.latent_dim)  # the encoding of an empty control signal
-    unmask_base_layer(wrapper, torch.randn(2, COND_DIM), [4, 3], SamplingConfig(steps=2), control=control,
-                      generator=torch.Generator().manual_seed(0))
+    unmask_base_layer(
+        wrapper,
+        torch.randn(2, COND_DIM),
+        [4, 3],
+        SamplingConfig(steps=2),
+        control=control,
+        generator=torch.Generator().manual_seed(0),
+    )
     assert wrapper.training and not any(m.training for m in [*base.modules(), *branch.modules()])
 
 
@@ -362,8 +374,9 @@ def test_a_network_that_copies_its_input_gets_no_credit():
 
     g = torch.Generator().manual_seed(0)
     echoed = masked_transformer_loss(model, ids, cond, lengths, generator=g, network=echo)
-    known = masked_transformer_loss(model, ids, cond, lengths, generator=torch.Generator().manual_seed(0),
-                                    network=oracle)
+    known = masked_transformer_loss(
+        model, ids, cond, lengths, generator=torch.Generator().manual_seed(0), network=oracle
+    )
     assert known.loss < 1e-6 and known.accuracy == 1.0
     assert echoed.loss > 5.0 and echoed.accuracy < 0.5
     valid = torch.arange(12)[None] < lengths[:, None]
@@ -381,11 +394,13 @@ def test_residual_loss_reads_only_the_layers_below_the_predicted_one():
         calls.append((codes_in.clone(), q.clone()))
         return res(codes_in, cond, lengths, q=q)
 
-    residual_transformer_loss(res, codes, cond, lengths, generator=torch.Generator().manual_seed(0), network=spy)
-    (seen, q), = calls
+    residual_transformer_loss(
+        res, codes, cond, lengths, generator=torch.Generator().manual_seed(0), network=spy
+    )
+    ((seen, q),) = calls
     assert ((q >= 1) & (q < res.num_quantizers)).all()
     changed = codes.clone()
     for b in range(3):
-        changed[b, :, q[b]:] = (changed[b, :, q[b]:] + 1) % K  # the target layer and above
+        changed[b, :, q[b] :] = (changed[b, :, q[b] :] + 1) % K  # the target layer and above
     with torch.no_grad():
         torch.testing.assert_close(res(changed, cond, lengths, q=q), res(codes, cond, lengths, q=q))

@@ -3,12 +3,12 @@
 import numpy as np
 import torch
 
-from maskcontrol.motion import feature_layout as layout
-from maskcontrol.motion import features as F
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.generation.schedule import SCHEDULES
 from maskcontrol.generation.targets import ControlTensors, differenced_target_loss, joint_target_loss
 from maskcontrol.generation.warm_start import EDITABLE_CHANNELS, solve_edit, warm_start_latent
+from maskcontrol.motion import feature_layout as layout
+from maskcontrol.motion import features as F
+from maskcontrol.motion import skeleton as sk
 
 
 def _control(frames, joints, targets, batch=1):
@@ -25,7 +25,7 @@ def test_differenced_loss_telescopes_along_the_controlled_frames():
     r = (joints - targets)[0, [3, 9, 15], sk.LEFT_WRIST]  # (3, 3)
     expected = ((r[0] ** 2).sum() + ((r[1] - r[0]) ** 2).sum() + ((r[2] - r[1]) ** 2).sum()) / 9
     assert torch.allclose(differenced_target_loss(joints, control, 0.0), expected[None])
-    with_absolute = expected + 0.5 * (r ** 2).sum() / 9
+    with_absolute = expected + 0.5 * (r**2).sum() / 9
     assert torch.allclose(differenced_target_loss(joints, control, 0.5), with_absolute[None])
 
 
@@ -91,14 +91,23 @@ def test_warm_start_keeps_a_latent_that_meets_its_targets_and_moves_one_that_doe
         decoded = models.normalizer.denormalize(models.tokenizer.decode_embedding(latent))
     own = F.features_to_joints(decoded)
     control = _control(list(range(0, 36, 4)), [sk.PELVIS, sk.LEFT_WRIST], own, batch=2)
+
     def start_for(targets):
-        return warm_start_latent(models.tokenizer, models.normalizer, latent, targets=targets,
-                                 weights=control.mask.float(), pad=pad)
+        return warm_start_latent(
+            models.tokenizer,
+            models.normalizer,
+            latent,
+            targets=targets,
+            weights=control.mask.float(),
+            pad=pad,
+        )
 
     kept = start_for(own)  # every target already met: a zero edit, the latent itself
     np.testing.assert_allclose(kept.numpy(), latent.numpy(), atol=1e-5)
     moved_targets = own.clone()
-    moved_targets[0, :, :, 0] += torch.linspace(0.0, 0.5, own.shape[1])[:, None]  # sample 0 only: drift sideways
+    moved_targets[0, :, :, 0] += torch.linspace(0.0, 0.5, own.shape[1])[
+        :, None
+    ]  # sample 0 only: drift sideways
     moved = start_for(moved_targets)
     assert float((moved[0] - latent[0]).abs().max()) > 1e-3
     np.testing.assert_allclose(moved[1].numpy(), latent[1].numpy(), atol=1e-5)  # sample 1's targets are met

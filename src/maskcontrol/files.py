@@ -124,7 +124,9 @@ def check_npy_header(path: str | Path) -> None:
             read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
             shape, _, dtype = read(stream)
         except (ValueError, EOFError, SyntaxError, TypeError, OverflowError, MemoryError) as error:
-            raise InputError(f"{path}: not a readable .npy array (bad header: {one_line(error, 150)})") from None
+            raise InputError(
+                f"{path}: not a readable .npy array (bad header: {one_line(error, 150)})"
+            ) from None
         data_bytes = size - stream.tell()
     if dtype.hasobject:
         return

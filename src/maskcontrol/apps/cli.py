@@ -74,9 +74,16 @@ def cmd_train(args: argparse.Namespace) -> None:
         task = evaluator_stage(Path(args.data), args.preset)
     else:
         task = build_stage(
-            args.stage, Path(args.data), Path(args.model), preset_name=args.preset,
-            text_encoder=args.text_encoder, control_mode=args.mode, control_joints=parse_joint_list(args.joints),
-            logits_weight=args.logits_weight, motion_weight=args.motion_weight, loss_on=args.loss_on,
+            args.stage,
+            Path(args.data),
+            Path(args.model),
+            preset_name=args.preset,
+            text_encoder=args.text_encoder,
+            control_mode=args.mode,
+            control_joints=parse_joint_list(args.joints),
+            logits_weight=args.logits_weight,
+            motion_weight=args.motion_weight,
+            loss_on=args.loss_on,
         )
     if args.init_from:
         if args.resume:
@@ -86,8 +93,13 @@ def cmd_train(args: argparse.Namespace) -> None:
         init_weights_from(task.module, task.config, Path(args.init_from))
     defaults = dict(STAGE_DEFAULTS[args.stage])
     overrides = {
-        "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr, "warmup_steps": args.warmup,
-        "eval_every": args.eval_every, "save_every": args.save_every, "log_every": args.log_every,
+        "steps": args.steps,
+        "batch_size": args.batch_size,
+        "lr": args.lr,
+        "warmup_steps": args.warmup,
+        "eval_every": args.eval_every,
+        "save_every": args.save_every,
+        "log_every": args.log_every,
     }
     defaults.update({k: v for k, v in overrides.items() if v is not None})
     config = TrainConfig(seed=args.seed, **defaults)
@@ -100,16 +112,29 @@ def _output_options(args: argparse.Namespace) -> dict:
     """The keyword arguments every generating command passes to its folder writer."""
     from maskcontrol.apps.folders import BvhOptions
 
-    return {"model_dir": args.model, "seed": args.seed, "schedule": args.schedule, "video": not args.no_video,
-            "finish": not args.no_finish, "bvh": BvhOptions(args.bvh_fps, args.bvh_units), "device": args.device}
+    return {
+        "model_dir": args.model,
+        "seed": args.seed,
+        "schedule": args.schedule,
+        "video": not args.no_video,
+        "finish": not args.no_finish,
+        "bvh": BvhOptions(args.bvh_fps, args.bvh_units),
+        "device": args.device,
+    }
 
 
 def cmd_generate(args: argparse.Namespace) -> None:
     from maskcontrol.apps.folders import generate_to_folder
 
     paths = generate_to_folder(
-        args.text, Path(args.out), length=args.length, control=args.control, objective=args.objective,
-        use_control_branch=not args.no_control_branch, num_samples=args.num_samples, skeleton=args.skeleton,
+        args.text,
+        Path(args.out),
+        length=args.length,
+        control=args.control,
+        objective=args.objective,
+        use_control_branch=not args.no_control_branch,
+        num_samples=args.num_samples,
+        skeleton=args.skeleton,
         **_output_options(args),
     )
     for path in paths:
@@ -120,10 +145,23 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
     from maskcontrol.eval.loop import run_evaluation
 
     result = run_evaluation(
-        args.protocol, args.data, model_dir=args.model, repeats=args.repeats, density=args.density,
-        limit=args.limit, batch_size=args.batch_size, schedule=args.schedule, seed=args.seed,
-        split=args.split, out=args.out, markdown=args.markdown, evaluator_path=args.evaluator, glove=args.glove,
-        device=args.device, threads=args.threads, multimodality=args.multimodality,
+        args.protocol,
+        args.data,
+        model_dir=args.model,
+        repeats=args.repeats,
+        density=args.density,
+        limit=args.limit,
+        batch_size=args.batch_size,
+        schedule=args.schedule,
+        seed=args.seed,
+        split=args.split,
+        out=args.out,
+        markdown=args.markdown,
+        evaluator_path=args.evaluator,
+        glove=args.glove,
+        device=args.device,
+        threads=args.threads,
+        multimodality=args.multimodality,
         progress=not args.no_progress,
     )
     _out(result.to_markdown(details=False).rstrip())
@@ -135,8 +173,14 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
 def cmd_app(args: argparse.Namespace) -> None:
     from maskcontrol.apps.web import launch_app
 
-    launch_app(args.model, host=args.host, port=args.port, max_queue=args.max_queue,
-               allow_paper=args.allow_paper, examples_dir=args.examples)
+    launch_app(
+        args.model,
+        host=args.host,
+        port=args.port,
+        max_queue=args.max_queue,
+        allow_paper=args.allow_paper,
+        examples_dir=args.examples,
+    )
 
 
 def cmd_timeline(args: argparse.Namespace) -> None:
@@ -150,8 +194,9 @@ def cmd_timeline(args: argparse.Namespace) -> None:
 def cmd_edit(args: argparse.Namespace) -> None:
     from maskcontrol.apps.folders import edit_to_folder
 
-    paths = edit_to_folder(args.motion, args.part, args.text, Path(args.out), span=args.span,
-                           **_output_options(args))
+    paths = edit_to_folder(
+        args.motion, args.part, args.text, Path(args.out), span=args.span, **_output_options(args)
+    )
     for path in paths:
         _out(f"wrote {path}")
 
@@ -195,10 +240,21 @@ def cmd_bench(args: argparse.Namespace) -> None:
         except ValueError:
             raise InputError(f"--length must be a number of frames or 'clip', got {args.length!r}") from None
     result = bench(
-        model_dir=args.model, preset_name=args.preset, data_dir=args.data, samples=args.samples, length=length,
-        cases=args.cases, schedules=args.schedules, batch_sizes=args.batch_sizes,
-        batch_repeats=args.batch_repeats, paper_batch_scale=args.paper_batch_scale, threads=args.threads,
-        device=args.device, seed=args.seed, out=args.out, markdown=args.markdown,
+        model_dir=args.model,
+        preset_name=args.preset,
+        data_dir=args.data,
+        samples=args.samples,
+        length=length,
+        cases=args.cases,
+        schedules=args.schedules,
+        batch_sizes=args.batch_sizes,
+        batch_repeats=args.batch_repeats,
+        paper_batch_scale=args.paper_batch_scale,
+        threads=args.threads,
+        device=args.device,
+        seed=args.seed,
+        out=args.out,
+        markdown=args.markdown,
     )
     _out(format_markdown(result))
     for path in (args.out, args.markdown):
@@ -221,18 +277,28 @@ def _add_generation_options(p: argparse.ArgumentParser) -> None:
     """The options every generating command shares."""
     p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--schedule", default="fast", help="logits optimisation: fast (default), accurate, paper or none")
+    p.add_argument(
+        "--schedule", default="fast", help="logits optimisation: fast (default), accurate, paper or none"
+    )
     p.add_argument("--no-video", action="store_true", help="skip the mp4")
-    p.add_argument("--no-finish", action="store_true",
-                   help="skip the rig solve (the ablation): the decoder's joints, an IK-fitted BVH")
-    p.add_argument("--bvh-fps", type=float, default=20.0, help="frame rate of motion.bvh (resampled), e.g. 24, 30")
+    p.add_argument(
+        "--no-finish",
+        action="store_true",
+        help="skip the rig solve (the ablation): the decoder's joints, an IK-fitted BVH",
+    )
+    p.add_argument(
+        "--bvh-fps", type=float, default=20.0, help="frame rate of motion.bvh (resampled), e.g. 24, 30"
+    )
     p.add_argument("--bvh-units", default="m", choices=["m", "cm", "mm"], help="length unit of motion.bvh")
     p.add_argument("--device", default="cpu")
 
 
 def _add_skeleton_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--skeleton", default=None,
-                   help="a BVH whose skeleton (bone lengths, rest offsets, joint names) the motion is solved on")
+    p.add_argument(
+        "--skeleton",
+        default=None,
+        help="a BVH whose skeleton (bone lengths, rest offsets, joint names) the motion is solved on",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -263,7 +329,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
     p.set_defaults(handler=cmd_demo)
 
-    p = commands.add_parser("train", help="train one stage: tokenizer, transformer, residual, control, evaluator")
+    p = commands.add_parser(
+        "train", help="train one stage: tokenizer, transformer, residual, control, evaluator"
+    )
     p.add_argument("stage", choices=["tokenizer", "transformer", "residual", "control", "evaluator"])
     p.add_argument("--data", required=True, help="a dataset folder in the HumanML3D layout")
     p.add_argument("--model", required=True, help="the model folder (each stage adds its component)")
@@ -277,24 +345,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-every", type=int, default=None)
     p.add_argument("--seed", type=int, default=3407)
     p.add_argument("--resume", action="store_true", help="continue from the stage's last checkpoint")
-    p.add_argument("--init-from", default=None,
-                   help="start from the weights of this component folder (e.g. a bundled model's transformer)")
+    p.add_argument(
+        "--init-from",
+        default=None,
+        help="start from the weights of this component folder (e.g. a bundled model's transformer)",
+    )
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda if available)")
     p.add_argument("--text-encoder", default="minilm", help="minilm (default) or clip:/path/to/local/clip")
     p.add_argument("--mode", default="mixed", help="control: trajectory, random, cross or mixed")
     p.add_argument("--joints", default="all", help="control: controllable joints (all, standard, or names)")
     p.add_argument("--logits-weight", type=float, default=0.5, help="control: logits-consistency weight")
     p.add_argument("--motion-weight", type=float, default=0.5, help="control: motion-consistency weight")
-    p.add_argument("--loss-on", default="masked", choices=["masked", "all"],
-                   help="transformer: CE on masked tokens (MoMask) or on all tokens (logits consistency)")
+    p.add_argument(
+        "--loss-on",
+        default="masked",
+        choices=["masked", "all"],
+        help="transformer: CE on masked tokens (MoMask) or on all tokens (logits consistency)",
+    )
     p.set_defaults(handler=cmd_train)
 
     p = commands.add_parser("generate", help="generate motions from text, with optional joint control")
     p.add_argument("text", help="the text prompt")
     p.add_argument("--length", type=int, default=None, help="frames (40..196; default: the control's or 120)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--control", default=None, help="control spec: .json or .npy (T, 22, 3) with NaN where free")
-    p.add_argument("--objective", default=None, help="objective spec .json, a preset name, or module:function")
+    p.add_argument(
+        "--control", default=None, help="control spec: .json or .npy (T, 22, 3) with NaN where free"
+    )
+    p.add_argument(
+        "--objective", default=None, help="objective spec .json, a preset name, or module:function"
+    )
     p.add_argument("--no-control-branch", action="store_true", help="ablation: skip the logits regularizer")
     p.add_argument("--num-samples", type=int, default=1, help="motions to generate (batched)")
     _add_generation_options(p)
@@ -302,21 +381,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=cmd_generate)
 
     p = commands.add_parser("evaluate", help="evaluate a model on a benchmark protocol (paper Tab. 2-5)")
-    p.add_argument("--protocol", required=True, help="t2m, pelvis, left_foot, ..., random, all, cross, "
-                   "all22, tab5, upper_body_edit, hsi_head_height, hsi_barrier, hsi_square")
+    p.add_argument(
+        "--protocol",
+        required=True,
+        help="t2m, pelvis, left_foot, ..., random, all, cross, "
+        "all22, tab5, upper_body_edit, hsi_head_height, hsi_barrier, hsi_square",
+    )
     p.add_argument("--data", required=True, help="a dataset folder in the HumanML3D layout")
     p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
     p.add_argument("--repeats", default=None, help="passes over the split (default: the protocol's, 10)")
     p.add_argument("--density", default=None, help="1, 2, 5, 25%%, all or mixed (default: the protocol's)")
     p.add_argument("--limit", default=None, help="only the first N samples (smoke runs)")
     p.add_argument("--batch-size", default="32", help="samples per generation call")
-    p.add_argument("--schedule", default="fast", help="logits optimisation: fast (default), accurate, paper or none")
+    p.add_argument(
+        "--schedule", default="fast", help="logits optimisation: fast (default), accurate, paper or none"
+    )
     p.add_argument("--seed", default="0")
     p.add_argument("--split", default="test")
     p.add_argument("--out", default=None, help="write every number as JSON here")
     p.add_argument("--markdown", default=None, help="write the table(s) as markdown here")
-    p.add_argument("--evaluator", default=None, help="evaluator folder or official finest.tar "
-                   "(default: MODEL/evaluator)")
+    p.add_argument(
+        "--evaluator", default=None, help="evaluator folder or official finest.tar (default: MODEL/evaluator)"
+    )
     p.add_argument("--glove", default=None, help="GloVe folder (our_vab_*) for the official evaluator")
     p.add_argument("--multimodality", action="store_true", help="also compute multimodality (expensive)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -343,11 +429,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("edit", help="regenerate one body part of a motion from text, keeping the rest")
     p.add_argument("motion", help="the motion: .npy joints (T, 22, 3) or features (T, 263), or .bvh")
     p.add_argument("text", help="what the edited part does")
-    p.add_argument("--part", required=True, help="body part: whole_body, lower_body, upper_body, left_arm, "
-                   "right_arm, left_leg, right_leg, spine_head (or several joined by '+')")
+    p.add_argument(
+        "--part",
+        required=True,
+        help="body part: whole_body, lower_body, upper_body, left_arm, "
+        "right_arm, left_leg, right_leg, spine_head (or several joined by '+')",
+    )
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--span", type=float, nargs=2, default=None, metavar=("START", "END"),
-                   help="edit only this time span, in seconds (default: the whole motion)")
+    p.add_argument(
+        "--span",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("START", "END"),
+        help="edit only this time span, in seconds (default: the whole motion)",
+    )
     _add_generation_options(p)
     p.set_defaults(handler=cmd_edit)
 
@@ -369,23 +465,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.set_defaults(handler=cmd_data_import)
 
-    p = commands.add_parser("bench", help="benchmark speed and control precision of the optimisation schedules")
+    p = commands.add_parser(
+        "bench", help="benchmark speed and control precision of the optimisation schedules"
+    )
     source = p.add_mutually_exclusive_group()
     source.add_argument("--model", default=None, help="model folder (default: the bundled model)")
-    source.add_argument("--preset", default=None, choices=["tiny", "small", "paper"],
-                        help="a randomly initialised model of this size (timing only; errors are meaningless)")
-    p.add_argument("--data", default=None,
-                   help="dataset folder: prompts and control targets from its test split (default: synthesized)")
+    source.add_argument(
+        "--preset",
+        default=None,
+        choices=["tiny", "small", "paper"],
+        help="a randomly initialised model of this size (timing only; errors are meaningless)",
+    )
+    p.add_argument(
+        "--data",
+        default=None,
+        help="dataset folder: prompts and control targets from its test split (default: synthesized)",
+    )
     p.add_argument("--samples", type=int, default=10, help="prompts / target sets (batch 1 runs each once)")
-    p.add_argument("--length", default="196", help="frames per motion (multiple of 4), or 'clip' (clip lengths)")
-    p.add_argument("--cases", default="sparse_pelvis,dense_pelvis,multi_joint",
-                   help="comma list of sparse_pelvis, dense_pelvis, multi_joint, wrists")
+    p.add_argument(
+        "--length", default="196", help="frames per motion (multiple of 4), or 'clip' (clip lengths)"
+    )
+    p.add_argument(
+        "--cases",
+        default="sparse_pelvis,dense_pelvis,multi_joint",
+        help="comma list of sparse_pelvis, dense_pelvis, multi_joint, wrists",
+    )
     p.add_argument("--schedules", default="paper,fast", help="comma list of schedules (paper, fast, none)")
     p.add_argument("--batch-sizes", default="1,32", help="comma list of batch sizes")
     p.add_argument("--batch-repeats", type=int, default=1, help="calls per batch size above 1")
-    p.add_argument("--paper-batch-scale", type=float, default=1.0,
-                   help="time the paper schedule at batch > 1 with this fraction of its iterations and "
-                        "extrapolate (e.g. 0.1; its errors then come from batch 1 only)")
+    p.add_argument(
+        "--paper-batch-scale",
+        type=float,
+        default=1.0,
+        help="time the paper schedule at batch > 1 with this fraction of its iterations and "
+        "extrapolate (e.g. 0.1; its errors then come from batch 1 only)",
+    )
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--seed", type=int, default=0)

@@ -17,7 +17,9 @@ DEMO_CONTROL = "zigzag_wave.json"
 REAL_CLIP = "000612.npy"
 
 
-def run_demo(out_dir: Path, *, example: str | Path = "examples", model_dir: str | Path | None = None) -> list[Path]:
+def run_demo(
+    out_dir: Path, *, example: str | Path = "examples", model_dir: str | Path | None = None
+) -> list[Path]:
     example = Path(example)
     model = Path(model_dir) if model_dir is not None else default_model_dir()
     if (model / "pipeline.json").is_file():

@@ -113,8 +113,14 @@ def unmet_targets(joints: np.ndarray, signal: ControlSignal | None) -> dict:
     distance = np.linalg.norm(joints[:length] - signal.targets[:length], axis=-1) * 100  # (T, 22) cm
     frames, ids = np.nonzero(signal.mask[:length] & (distance > UNMET_TARGET_CM))
     order = np.argsort(-distance[frames, ids])
-    listed = [{"joint": sk.JOINT_NAMES[ids[k]], "frame": int(frames[k]), "error_cm": round(float(distance[frames[k], ids[k]]), 2)}
-              for k in order[:MAX_LISTED_TARGETS]]
+    listed = [
+        {
+            "joint": sk.JOINT_NAMES[ids[k]],
+            "frame": int(frames[k]),
+            "error_cm": round(float(distance[frames[k], ids[k]]), 2),
+        }
+        for k in order[:MAX_LISTED_TARGETS]
+    ]
     return {"count": int(len(frames)), "threshold_cm": UNMET_TARGET_CM, "targets": listed}
 
 
@@ -170,10 +176,12 @@ def write_motion_folder(
             extra["targets"] = targets.astype(np.float32)  # (T, 22, 3), NaN where free
         write_rig_npz(path_of("motion.npz"), rig_motion, contacts=sample.contacts, extra=extra)
     if video:
-        render_animation(joints, path_of("motion.mp4"), title=title, targets=targets, obstacles=obstacles,
-                         regions=regions)
-    plot_top_view(joints, path_of("top_view.png"), targets=targets, obstacles=obstacles, regions=regions,
-                  title=title)
+        render_animation(
+            joints, path_of("motion.mp4"), title=title, targets=targets, obstacles=obstacles, regions=regions
+        )
+    plot_top_view(
+        joints, path_of("top_view.png"), targets=targets, obstacles=obstacles, regions=regions, title=title
+    )
     report = {
         **report,
         "frames": len(joints),
@@ -234,25 +242,51 @@ def generate_to_folder(
         objective_fn, obstacles, regions = load_objective_for_cli(objective, length)
     pipe = MaskControlPipeline.from_pretrained(model_dir, device=device)
     started = time.perf_counter()
-    out = pipe([text] * num_samples, [length] * num_samples, control=signal, objective=objective_fn,
-               schedule=schedule, use_control_branch=use_control_branch, finish=finish, rig=rig, seed=seed)
+    out = pipe(
+        [text] * num_samples,
+        [length] * num_samples,
+        control=signal,
+        objective=objective_fn,
+        schedule=schedule,
+        use_control_branch=use_control_branch,
+        finish=finish,
+        rig=rig,
+        seed=seed,
+    )
     seconds = time.perf_counter() - started
-    before = pipe.decode_codes(out.sampled_codes, out.lengths) * out.scale if objective_fn is not None else None
+    before = (
+        pipe.decode_codes(out.sampled_codes, out.lengths) * out.scale if objective_fn is not None else None
+    )
     written = []
     for i in range(num_samples):
         sample = out.sample(i)
         report = {
-            "text": text, "length": out.lengths[i], "seed": seed, "sample": i, "schedule": schedule,
+            "text": text,
+            "length": out.lengths[i],
+            "seed": seed,
+            "sample": i,
+            "schedule": schedule,
             "control_branch": use_control_branch and pipe.control_branch is not None,
-            "model": model_label(model_dir), "seconds_for_batch": round(seconds, 3),
-            "control": str(control) if control else None, "objective_spec": objective,
+            "model": model_label(model_dir),
+            "seconds_for_batch": round(seconds, 3),
+            "control": str(control) if control else None,
+            "objective_spec": objective,
             "skeleton_file": str(skeleton) if skeleton else None,
         }
         prefix = f"sample{i}_" if num_samples > 1 else ""
         written += write_motion_folder(
-            Path(out_dir), sample, report=report, signal=signal, objective=objective_fn,
-            before=None if before is None else before[i, : out.lengths[i]], obstacles=obstacles, regions=regions,
-            title=text, video=video, bvh=bvh, prefix=prefix,
+            Path(out_dir),
+            sample,
+            report=report,
+            signal=signal,
+            objective=objective_fn,
+            before=None if before is None else before[i, : out.lengths[i]],
+            obstacles=obstacles,
+            regions=regions,
+            title=text,
+            video=video,
+            bvh=bvh,
+            prefix=prefix,
         )
     return written
 
@@ -300,7 +334,9 @@ def timeline_to_folder(
     }
     title = " | ".join(f"{e.part}: {e.text}" for e in spec.entries)[:120]
     out_dir = Path(out_dir)
-    written = write_motion_folder(out_dir, result.sample(title), report=report, title=title, video=video, bvh=bvh)
+    written = write_motion_folder(
+        out_dir, result.sample(title), report=report, title=title, video=video, bvh=bvh
+    )
     path = out_dir / "timeline.json"
     atomic_write(path, json.dumps(result.report(), indent=2) + "\n")
     return written + [path]
@@ -334,4 +370,6 @@ def edit_to_folder(
     result = edit_motion(pipe, joints, part, text, span=span, seed=seed, schedule=schedule, finish=finish)
     report = {"kind": "edit", "input": str(motion_path), "model": model_label(model_dir), **result.report}
     title = f"edit {result.report['part']}: {text}"[:120]
-    return write_motion_folder(Path(out_dir), result.sample(text), report=report, title=title, video=video, bvh=bvh)
+    return write_motion_folder(
+        Path(out_dir), result.sample(text), report=report, title=title, video=video, bvh=bvh
+    )

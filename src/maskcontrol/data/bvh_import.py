@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from maskcontrol.data.synth.writer import split_names
+from maskcontrol.errors import InputError
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.bvh import read_bvh
-from maskcontrol.errors import InputError
 from maskcontrol.motion.features import Normalizer, features_to_joints, joints_to_features
-from maskcontrol.data.synth.writer import split_names
 
 MAX_CLIP_FRAMES = 199  # HumanML3D keeps clips shorter than 200 frames; longer ones are cut into pieces
 
@@ -45,10 +45,31 @@ def read_captions(path: Path) -> dict[str, list[str]]:
 def simple_tokens(caption: str) -> str:
     """`word/POS` tokens: lower-cased alphabetic words, tagged by a tiny closed-class lexicon."""
     closed = {
-        "a": "DET", "an": "DET", "the": "DET", "his": "DET", "her": "DET", "their": "DET",
-        "and": "CCONJ", "then": "ADV", "while": "SCONJ", "with": "ADP", "to": "ADP", "in": "ADP", "on": "ADP",
-        "person": "NOUN", "man": "NOUN", "woman": "NOUN", "someone": "PRON", "he": "PRON", "she": "PRON",
-        "left": "ADJ", "right": "ADJ", "hand": "NOUN", "arm": "NOUN", "leg": "NOUN", "foot": "NOUN",
+        "a": "DET",
+        "an": "DET",
+        "the": "DET",
+        "his": "DET",
+        "her": "DET",
+        "their": "DET",
+        "and": "CCONJ",
+        "then": "ADV",
+        "while": "SCONJ",
+        "with": "ADP",
+        "to": "ADP",
+        "in": "ADP",
+        "on": "ADP",
+        "person": "NOUN",
+        "man": "NOUN",
+        "woman": "NOUN",
+        "someone": "PRON",
+        "he": "PRON",
+        "she": "PRON",
+        "left": "ADJ",
+        "right": "ADJ",
+        "hand": "NOUN",
+        "arm": "NOUN",
+        "leg": "NOUN",
+        "foot": "NOUN",
     }
     words = re.findall(r"[a-zA-Z]+", caption.lower())
     return " ".join(f"{w}/{closed.get(w, 'OTHER')}" for w in words)

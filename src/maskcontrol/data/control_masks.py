@@ -18,8 +18,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
+from maskcontrol.motion import skeleton as sk
 
 TRAINING_MODES = ("trajectory", "random", "cross", "mixed")
 EVAL_DENSITIES = ("1", "2", "5", "25%", "all")
@@ -87,7 +87,9 @@ def sample_eval_mask(
 ) -> Tensor:
     """Evaluation masks (B, frames, 22): the same random frame set for every joint in `joints`."""
     if density != "mixed" and density not in EVAL_DENSITIES and not density.isdigit():
-        raise InputError(f"unknown density {density!r}; expected mixed, all, a number of frames or a percentage")
+        raise InputError(
+            f"unknown density {density!r}; expected mixed, all, a number of frames or a percentage"
+        )
     masks = torch.zeros(len(lengths), frames, sk.NUM_JOINTS, dtype=torch.bool)
     for b, length in enumerate(lengths):
         level = density

@@ -18,11 +18,11 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
 from maskcontrol.files import load_npy
-from maskcontrol.motion.features import Normalizer, features_to_joints
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.feature_layout import FEATURE_DIM
+from maskcontrol.motion.features import Normalizer, features_to_joints
 
 SPLITS = ("train", "val", "test")
 
@@ -73,7 +73,9 @@ def parse_text_line(line: str) -> tuple[Caption, float, float] | None:
     return Caption(caption.strip(), tuple(tokens.split())), start_s, end_s
 
 
-def read_split(root: Path, split: str, *, min_frames: int = sk.MIN_FRAMES, max_frames: int = 200) -> list[MotionRecord]:
+def read_split(
+    root: Path, split: str, *, min_frames: int = sk.MIN_FRAMES, max_frames: int = 200
+) -> list[MotionRecord]:
     """All samples of a split: whole clips with their whole-clip captions, and each timed caption's segment.
 
     Clips and segments are kept when min_frames <= length < max_frames (HumanML3D: 40 <= T < 200).
@@ -106,7 +108,9 @@ def read_split(root: Path, split: str, *, min_frames: int = sk.MIN_FRAMES, max_f
         if whole and min_frames <= len(features) < max_frames:
             records.append(MotionRecord(clip_id, features, whole))
     if not records:
-        raise InputError(f"split {split} of {root} holds no usable clips ({min_frames} to {max_frames - 1} frames)")
+        raise InputError(
+            f"split {split} of {root} holds no usable clips ({min_frames} to {max_frames - 1} frames)"
+        )
     return records
 
 
@@ -187,14 +191,21 @@ class MotionWindowDataset(Dataset):
     """Every `window`-frame window of every clip of a split (normalised), for tokenizer training (MoMask: 64)."""
 
     def __init__(
-        self, root: str | Path, split: str = "train", *, normalizer: Normalizer | None = None, window: int = 64
+        self,
+        root: str | Path,
+        split: str = "train",
+        *,
+        normalizer: Normalizer | None = None,
+        window: int = 64,
     ) -> None:
         self.root = Path(root)
         records = read_split(self.root, split)
         self.normalizer = normalizer or load_normalizer(self.root)
         self.window = window
         # Whole clips only once each (segments are parts of them).
-        self.clips = [self.normalizer.normalize(r.features).astype(np.float32) for r in records if "@" not in r.name]
+        self.clips = [
+            self.normalizer.normalize(r.features).astype(np.float32) for r in records if "@" not in r.name
+        ]
         self.clips = [c for c in self.clips if len(c) >= window]
         if not self.clips:
             raise InputError(f"no clip of {root} ({split}) is at least {window} frames long")

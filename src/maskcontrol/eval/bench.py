@@ -51,23 +51,35 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from maskcontrol.generation import generate as generation
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.data.synth.writer import synthesize_clip
 from maskcontrol.errors import InputError
-from maskcontrol.files import atomic_write
-from maskcontrol.generation.schedule import SCHEDULES, LatentOptimization, LogitsOptimization, OptimizationSchedule
 from maskcontrol.eval.metrics import control_errors
+from maskcontrol.files import atomic_write
+from maskcontrol.generation import generate as generation
 from maskcontrol.generation.generate import MotionModels, generate_motion
+from maskcontrol.generation.schedule import (
+    SCHEDULES,
+    LatentOptimization,
+    LogitsOptimization,
+    OptimizationSchedule,
+)
 from maskcontrol.generation.targets import ControlTensors
 from maskcontrol.generation.unmasking import SamplingConfig
+from maskcontrol.motion import skeleton as sk
 
 BENCH_FORMAT = 1
 DEFAULT_CASES = ("sparse_pelvis", "dense_pelvis", "multi_joint")
 DEFAULT_SCHEDULES = ("paper", "fast")
 DEFAULT_BATCH_SIZES = (1, 32)
-COMPONENTS = ("transformer", "control_branch", "residual", "decoder_forward", "decoder_backward",
-              "kinematics_forward", "kinematics_backward")
+COMPONENTS = (
+    "transformer",
+    "control_branch",
+    "residual",
+    "decoder_forward",
+    "decoder_backward",
+    "kinematics_forward",
+    "kinematics_backward",
+)
 
 
 # ---------------------------------------------------------------------------------------------------- cases
@@ -86,10 +98,15 @@ class BenchCase:
 CASES: dict[str, BenchCase] = {
     "sparse_pelvis": BenchCase("sparse_pelvis", (sk.PELVIS,), "1-5", "pelvis at 1 to 5 random frames"),
     "dense_pelvis": BenchCase("dense_pelvis", (sk.PELVIS,), "all", "pelvis at every frame"),
-    "multi_joint": BenchCase("multi_joint", sk.STANDARD_CONTROL_JOINTS, "25%",
-                             "the 6 standard joints at 25 % of the frames"),
-    "wrists": BenchCase("wrists", (sk.PELVIS, sk.LEFT_WRIST, sk.RIGHT_WRIST), "25%",
-                        "pelvis and both wrists at 25 % of the frames"),
+    "multi_joint": BenchCase(
+        "multi_joint", sk.STANDARD_CONTROL_JOINTS, "25%", "the 6 standard joints at 25 % of the frames"
+    ),
+    "wrists": BenchCase(
+        "wrists",
+        (sk.PELVIS, sk.LEFT_WRIST, sk.RIGHT_WRIST),
+        "25%",
+        "pelvis and both wrists at 25 % of the frames",
+    ),
 }
 
 
@@ -178,8 +195,14 @@ def _pick(candidates: list[BenchSample], count: int, seed: int) -> list[BenchSam
     return picked
 
 
-def data_samples(data_dir: str | Path, count: int, *, length: int | None = sk.MAX_FRAMES, split: str = "test",
-                 seed: int = 0) -> list[BenchSample]:
+def data_samples(
+    data_dir: str | Path,
+    count: int,
+    *,
+    length: int | None = sk.MAX_FRAMES,
+    split: str = "test",
+    seed: int = 0,
+) -> list[BenchSample]:
     """`count` samples from a HumanML3D-layout folder's split: clips of at least `length` frames, cropped to
     their first `length` frames (length None: each clip's own length, up to 196, rounded down to a multiple
     of 4)."""
@@ -198,8 +221,9 @@ def data_samples(data_dir: str | Path, count: int, *, length: int | None = sk.MA
     return _pick(candidates, count, seed)
 
 
-def synthetic_samples(count: int, *, length: int | None = sk.MAX_FRAMES, seed: int = 0,
-                      max_tries: int | None = None) -> list[BenchSample]:
+def synthetic_samples(
+    count: int, *, length: int | None = sk.MAX_FRAMES, seed: int = 0, max_tries: int | None = None
+) -> list[BenchSample]:
     """Plausible targets without a data set: procedurally synthesized clips (`maskcontrol.data.synth`)."""
     max_tries = max_tries or 40 * count
     found: list[BenchSample] = []
@@ -212,8 +236,9 @@ def synthetic_samples(count: int, *, length: int | None = sk.MAX_FRAMES, seed: i
             if len(found) >= count:
                 break
     if not found:
-        raise InputError(f"no synthesized clip reached {length} frames in {max_tries} tries; "
-                         "use a shorter --length")
+        raise InputError(
+            f"no synthesized clip reached {length} frames in {max_tries} tries; use a shorter --length"
+        )
     return _pick(found, count, seed)
 
 
@@ -222,12 +247,12 @@ def synthetic_samples(count: int, *, length: int | None = sk.MAX_FRAMES, seed: i
 
 def random_pipeline(preset_name: str, *, seed: int = 0, normalizer=None, device: str | torch.device = "cpu"):
     """A randomly initialised pipeline of a size preset (with a control branch), for timing only."""
+    from maskcontrol.generation.pipeline import MaskControlPipeline
     from maskcontrol.models.config import preset
     from maskcontrol.models.control_branch import ControlBranch, ControlConfig
-    from maskcontrol.motion.features import humanml3d_normalizer
-    from maskcontrol.generation.pipeline import MaskControlPipeline
     from maskcontrol.models.tokenizer import MotionTokenizer
     from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
+    from maskcontrol.motion.features import humanml3d_normalizer
 
     try:
         config = preset(preset_name)
@@ -237,8 +262,14 @@ def random_pipeline(preset_name: str, *, seed: int = 0, normalizer=None, device:
     tokenizer = MotionTokenizer(config.tokenizer)
     transformer = MaskedTransformer(config.transformer)
     branch = ControlBranch(ControlConfig(transformer=config.transformer), base=transformer)
-    return MaskControlPipeline(tokenizer, transformer, ResidualTransformer(config.residual),
-                               normalizer or humanml3d_normalizer(), control_branch=branch, device=device)
+    return MaskControlPipeline(
+        tokenizer,
+        transformer,
+        ResidualTransformer(config.residual),
+        normalizer or humanml3d_normalizer(),
+        control_branch=branch,
+        device=device,
+    )
 
 
 def _parameters(module) -> int:
@@ -278,8 +309,11 @@ def encode_prompts(pipe, texts: list[str], *, seed: int = 0) -> tuple[Tensor, di
         g = torch.Generator().manual_seed(seed)
         vectors = torch.randn(len(unique), pipe.transformer.config.cond_dim, generator=g)
         vectors = (vectors / vectors.norm(dim=-1, keepdim=True)).to(pipe.device)
-        info = {"text_encoder": None, "seconds_per_prompt": None,
-                "note": f"text encoder unavailable ({str(error)[:200]}); random unit text vectors"}
+        info = {
+            "text_encoder": None,
+            "seconds_per_prompt": None,
+            "note": f"text encoder unavailable ({str(error)[:200]}); random unit text vectors",
+        }
     by_text = dict(zip(unique, vectors, strict=True))
     return torch.stack([by_text[t] for t in texts]), info
 
@@ -345,8 +379,11 @@ def instrument(models: MotionModels, device: torch.device) -> Iterator[_Clock]:
     """Time the transformers, the decoder and the kinematics of generation while the context is open."""
     clock = _Clock(device)
     patched = []
-    for key, module in (("transformer", models.transformer), ("control_branch", models.control_branch),
-                        ("residual", models.residual)):
+    for key, module in (
+        ("transformer", models.transformer),
+        ("control_branch", models.control_branch),
+        ("residual", models.residual),
+    ):
         if module is not None:
             module.forward = _timed(module.forward, clock, key)
             patched.append(module)
@@ -433,8 +470,9 @@ class _Batch:
     seed: int
 
 
-def _control(samples: list[BenchSample], masks: list[Tensor], indices: list[int],
-             frames: int) -> ControlTensors:
+def _control(
+    samples: list[BenchSample], masks: list[Tensor], indices: list[int], frames: int
+) -> ControlTensors:
     targets = torch.zeros(len(indices), frames, sk.NUM_JOINTS, 3)
     mask = torch.zeros(len(indices), frames, sk.NUM_JOINTS, dtype=torch.bool)
     for row, i in enumerate(indices):
@@ -444,8 +482,15 @@ def _control(samples: list[BenchSample], masks: list[Tensor], indices: list[int]
     return ControlTensors(targets, mask, mask.to(targets.dtype))
 
 
-def _batches(samples: list[BenchSample], cond: Tensor, masks: list[Tensor] | None, batch: int, calls: int,
-             seed: int, device: torch.device) -> list[_Batch]:
+def _batches(
+    samples: list[BenchSample],
+    cond: Tensor,
+    masks: list[Tensor] | None,
+    batch: int,
+    calls: int,
+    seed: int,
+    device: torch.device,
+) -> list[_Batch]:
     """Batch 1: every sample once. Larger batches: `calls` batches cycling through the samples."""
     if batch == 1:
         groups = [[i] for i in range(len(samples))]
@@ -465,8 +510,9 @@ def _generate(models: MotionModels, item: _Batch, schedule: OptimizationSchedule
     if device.type == "cuda":
         torch.cuda.synchronize()
     start, cpu_start = time.perf_counter(), time.process_time()
-    out = generate_motion(models, item.cond, item.lengths, control=item.control, schedule=schedule,
-                          generator=generator)
+    out = generate_motion(
+        models, item.cond, item.lengths, control=item.control, schedule=schedule, generator=generator
+    )
     if device.type == "cuda":
         torch.cuda.synchronize()
     return time.perf_counter() - start, time.process_time() - cpu_start, out
@@ -496,8 +542,14 @@ def _errors(outputs: list, items: list[_Batch]) -> dict:
     }
 
 
-def _measure(models: MotionModels, items: list[_Batch], schedule: OptimizationSchedule | str,
-             device: torch.device, *, with_errors: bool) -> dict:
+def _measure(
+    models: MotionModels,
+    items: list[_Batch],
+    schedule: OptimizationSchedule | str,
+    device: torch.device,
+    *,
+    with_errors: bool,
+) -> dict:
     """Run every batch once; seconds per motion, per-call times, peak memory, component split, errors."""
     motions = sum(len(item.indices) for item in items)
     times, cpu_times, outputs = [], [], []
@@ -551,8 +603,14 @@ def _iterations(schedule: OptimizationSchedule, steps: int) -> int:
     return sum(schedule.logits.at(s) for s in range(steps)) + schedule.latent.iterations
 
 
-def _extrapolated(models: MotionModels, items: list[_Batch], schedule: OptimizationSchedule, scale: float,
-                  device: torch.device, steps: int) -> dict:
+def _extrapolated(
+    models: MotionModels,
+    items: list[_Batch],
+    schedule: OptimizationSchedule,
+    scale: float,
+    device: torch.device,
+    steps: int,
+) -> dict:
     """Time of a fixed-length schedule (no early stop) from runs at `scale` and at 0 iterations, extrapolated
     linearly in the iteration count (errors are not measured)."""
     small = scaled_schedule(schedule, scale)
@@ -566,10 +624,13 @@ def _extrapolated(models: MotionModels, items: list[_Batch], schedule: Optimizat
 
     out = dict(at_scale)
     out["seconds_per_motion"] = line(at_zero["seconds_per_motion"], at_scale["seconds_per_motion"])
-    out["seconds_per_call"] = [line(a, b) for a, b in
-                               zip(at_zero["seconds_per_call"], at_scale["seconds_per_call"], strict=True)]
+    out["seconds_per_call"] = [
+        line(a, b) for a, b in zip(at_zero["seconds_per_call"], at_scale["seconds_per_call"], strict=True)
+    ]
     out["seconds_per_call_median"] = float(np.median(out["seconds_per_call"]))
-    out["cpu_seconds_per_motion"] = line(at_zero["cpu_seconds_per_motion"], at_scale["cpu_seconds_per_motion"])
+    out["cpu_seconds_per_motion"] = line(
+        at_zero["cpu_seconds_per_motion"], at_scale["cpu_seconds_per_motion"]
+    )
     before, after = at_zero["breakdown"]["seconds_per_motion"], at_scale["breakdown"]["seconds_per_motion"]
     split = {k: line(before[k], after[k]) for k in COMPONENTS}
     total = out["seconds_per_motion"]
@@ -579,15 +640,25 @@ def _extrapolated(models: MotionModels, items: list[_Batch], schedule: Optimizat
         "kinematics": split["kinematics_forward"] + split["kinematics_backward"],
     }
     groups["other"] = max(0.0, total - sum(groups.values()))
-    out["breakdown"] = {"seconds_per_motion": split,
-                        "share": {k: v / total if total > 0 else 0.0 for k, v in groups.items()}}
-    out["extrapolated"] = {"scale": effective, "from_seconds_per_motion": [at_zero["seconds_per_motion"],
-                                                                            at_scale["seconds_per_motion"]]}
+    out["breakdown"] = {
+        "seconds_per_motion": split,
+        "share": {k: v / total if total > 0 else 0.0 for k, v in groups.items()},
+    }
+    out["extrapolated"] = {
+        "scale": effective,
+        "from_seconds_per_motion": [at_zero["seconds_per_motion"], at_scale["seconds_per_motion"]],
+    }
     return out
 
 
-def _warm_up(models: MotionModels, samples: list[BenchSample], cond: Tensor, batch: int, seed: int,
-             device: torch.device) -> None:
+def _warm_up(
+    models: MotionModels,
+    samples: list[BenchSample],
+    cond: Tensor,
+    batch: int,
+    seed: int,
+    device: torch.device,
+) -> None:
     """One untimed uncontrolled and one briefly optimised controlled call (allocator and kernel caches)."""
     masks = [torch.zeros(s.length, sk.NUM_JOINTS, dtype=torch.bool) for s in samples]
     for mask in masks:
@@ -614,8 +685,14 @@ def machine_info() -> dict:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:
         cores = os.cpu_count()
-    return {"cpu": cpu, "cores_available": cores, "torch_threads": torch.get_num_threads(),
-            "torch": torch.__version__, "python": platform.python_version(), "platform": platform.platform()}
+    return {
+        "cpu": cpu,
+        "cores_available": cores,
+        "torch_threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+    }
 
 
 def _log(message: str) -> None:
@@ -659,17 +736,33 @@ def run_bench(
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "machine": machine_info(),
         "model": {**(info or {}), **model_info(pipe)},
-        "data": {"samples": len(samples), "lengths": sorted({s.length for s in samples}),
-                 "sample_lengths": [s.length for s in samples],
-                 "prompts": [s.text for s in samples], "clips": [s.name for s in samples], **text_info},
-        "settings": {"cases": [c.name for c in cases], "schedules": schedules, "batch_sizes": batch_sizes,
-                     "batch_repeats": batch_repeats, "paper_batch_scale": paper_batch_scale, "seed": seed,
-                     "device": str(device)},
+        "data": {
+            "samples": len(samples),
+            "lengths": sorted({s.length for s in samples}),
+            "sample_lengths": [s.length for s in samples],
+            "prompts": [s.text for s in samples],
+            "clips": [s.name for s in samples],
+            **text_info,
+        },
+        "settings": {
+            "cases": [c.name for c in cases],
+            "schedules": schedules,
+            "batch_sizes": batch_sizes,
+            "batch_repeats": batch_repeats,
+            "paper_batch_scale": paper_batch_scale,
+            "seed": seed,
+            "device": str(device),
+        },
         "schedules": {name: SCHEDULES[name].to_dict() for name in schedules},
-        "cases": {c.name: {"description": c.description, "joints": [sk.JOINT_NAMES[j] for j in c.joints],
-                           "density": c.density,
-                           "targets_per_sample": float(np.mean([int(m.sum()) for m in masks[c.name]]))}
-                  for c in cases},
+        "cases": {
+            c.name: {
+                "description": c.description,
+                "joints": [sk.JOINT_NAMES[j] for j in c.joints],
+                "density": c.density,
+                "targets_per_sample": float(np.mean([int(m.sum()) for m in masks[c.name]])),
+            }
+            for c in cases
+        },
         "uncontrolled": {},
         "results": {c.name: {name: {} for name in schedules} for c in cases},
         "notes": [
@@ -693,8 +786,10 @@ def run_bench(
         say(f"batch {batch}: warming up")
         _warm_up(models, samples, cond, batch, seed, device)
         if uncontrolled:
-            items = [dataclasses.replace(item, control=None)
-                     for item in _batches(samples, cond, None, batch, batch_repeats, seed, device)]
+            items = [
+                dataclasses.replace(item, control=None)
+                for item in _batches(samples, cond, None, batch, batch_repeats, seed, device)
+            ]
             entry = _measure(models, items, "none", device, with_errors=False)
             result["uncontrolled"][f"batch_{batch}"] = entry
             say(f"uncontrolled batch {batch}: {entry['seconds_per_motion']:.3f} s/motion")
@@ -732,8 +827,9 @@ def summarize(result: dict) -> None:
                     continue
                 row[f"speedup_{key}"] = base["seconds_per_motion"] / run["seconds_per_motion"]
                 if run.get("errors") and base.get("errors"):
-                    row[f"avg_err_ratio_{key}"] = (run["errors"]["avg_err_cm"]
-                                                   / max(base["errors"]["avg_err_cm"], 1e-9))
+                    row[f"avg_err_ratio_{key}"] = run["errors"]["avg_err_cm"] / max(
+                        base["errors"]["avg_err_cm"], 1e-9
+                    )
             comparisons.setdefault(case, {})[name] = row
     result["vs_paper"] = comparisons
     summary: dict = {}
@@ -745,8 +841,11 @@ def summarize(result: dict) -> None:
     ratios = [row.get("avg_err_ratio_batch_1") for row in rows]
     if rows and None not in ratios:
         summary["max_avg_err_ratio_batch_1"] = max(ratios)
-    fast_times = [by["fast"]["batch_1"]["seconds_per_motion"] for by in result["results"].values()
-                  if "batch_1" in by.get("fast", {})]
+    fast_times = [
+        by["fast"]["batch_1"]["seconds_per_motion"]
+        for by in result["results"].values()
+        if "batch_1" in by.get("fast", {})
+    ]
     if fast_times:
         summary["fast_controlled_max_seconds_batch_1"] = max(fast_times)
     free = result.get("uncontrolled", {}).get("batch_1")
@@ -791,9 +890,18 @@ def format_markdown(result: dict) -> str:
         "",
     ]
     tags = [b.replace("batch_", "b") for b in batches]
-    head = ["case", "schedule", *(f"s/motion {t}" for t in tags), *(f"× vs paper {t}" for t in tags),
-            "avg err cm", "max err cm", "> 50 cm %", "> 20 cm %", *(f"peak MiB {t}" for t in tags),
-            f"transformer / decoder / kinematics / other % ({tags[0]})"]
+    head = [
+        "case",
+        "schedule",
+        *(f"s/motion {t}" for t in tags),
+        *(f"× vs paper {t}" for t in tags),
+        "avg err cm",
+        "max err cm",
+        "> 50 cm %",
+        "> 20 cm %",
+        *(f"peak MiB {t}" for t in tags),
+        f"transformer / decoder / kinematics / other % ({tags[0]})",
+    ]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     first = batches[0]
     for case, by_schedule in result["results"].items():
@@ -802,8 +910,12 @@ def format_markdown(result: dict) -> str:
             errors = (runs.get(first) or {}).get("errors") or {}
             row = [case, name, *(_seconds(runs.get(b)) for b in batches)]
             row += ["1" if name == "paper" else _fmt(vs.get(f"speedup_{b}"), ".1f") for b in batches]
-            row += [_fmt(errors.get("avg_err_cm"), ".2f"), _fmt(errors.get("max_err_cm"), ".1f"),
-                    _fmt(errors.get("over_50cm_pct"), ".1f"), _fmt(errors.get("over_20cm_pct"), ".1f")]
+            row += [
+                _fmt(errors.get("avg_err_cm"), ".2f"),
+                _fmt(errors.get("max_err_cm"), ".1f"),
+                _fmt(errors.get("over_50cm_pct"), ".1f"),
+                _fmt(errors.get("over_20cm_pct"), ".1f"),
+            ]
             row += [_fmt((runs.get(b) or {}).get("peak_mb"), ".0f") for b in batches]
             row.append(_shares(runs.get(first)))
             lines.append("| " + " | ".join(row) + " |")
@@ -813,11 +925,18 @@ def format_markdown(result: dict) -> str:
         row += [_fmt((free.get(b) or {}).get("peak_mb"), ".0f") for b in batches]
         row.append(_shares(free.get(first)))
         lines.append("| " + " | ".join(row) + " |")
-    extrapolated = any((runs.get(b) or {}).get("extrapolated") for by in result["results"].values()
-                       for runs in by.values() for b in batches)
+    extrapolated = any(
+        (runs.get(b) or {}).get("extrapolated")
+        for by in result["results"].values()
+        for runs in by.values()
+        for b in batches
+    )
     if extrapolated:
-        lines += ["", "\\* extrapolated linearly in the iteration count from a run with a fraction of the "
-                  "iterations (errors are from the first batch size)."]
+        lines += [
+            "",
+            "\\* extrapolated linearly in the iteration count from a run with a fraction of the "
+            "iterations (errors are from the first batch size).",
+        ]
     if result.get("summary"):
         lines += ["", "Summary: " + ", ".join(f"{k} = {_fmt(v)}" for k, v in result["summary"].items())]
     return "\n".join(lines) + "\n"
@@ -877,9 +996,19 @@ def bench(
     else:
         sample_list = synthetic_samples(samples, length=length, seed=seed)
         info["targets"] = "procedurally synthesized clips (maskcontrol.data.synth)"
-    result = run_bench(pipe, sample_list, cases=case_list, schedules=schedule_list, batch_sizes=sizes,
-                       batch_repeats=batch_repeats, paper_batch_scale=paper_batch_scale, seed=seed, info=info,
-                       out=out, progress=progress)
+    result = run_bench(
+        pipe,
+        sample_list,
+        cases=case_list,
+        schedules=schedule_list,
+        batch_sizes=sizes,
+        batch_repeats=batch_repeats,
+        paper_batch_scale=paper_batch_scale,
+        seed=seed,
+        info=info,
+        out=out,
+        progress=progress,
+    )
     if markdown is not None:
         Path(markdown).parent.mkdir(parents=True, exist_ok=True)
         atomic_write(markdown, format_markdown(result))

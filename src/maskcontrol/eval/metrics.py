@@ -47,6 +47,7 @@ __all__ = [
     "r_precision",
 ]
 
+
 def _rng(rng: np.random.Generator | int | None) -> np.random.Generator:
     return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
 
@@ -63,9 +64,7 @@ def euclidean_distance_matrix(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     for a tiny negative value; here it returns 0).
     """
     a, b = as_array(a, "a"), as_array(b, "b")
-    squared = (
-        (a**2).sum(-1)[..., :, None] - 2.0 * a @ np.swapaxes(b, -1, -2) + (b**2).sum(-1)[..., None, :]
-    )
+    squared = (a**2).sum(-1)[..., :, None] - 2.0 * a @ np.swapaxes(b, -1, -2) + (b**2).sum(-1)[..., None, :]
     return np.sqrt(np.maximum(squared, 0.0))
 
 
@@ -314,7 +313,7 @@ def per_joint_errors(
 def max_acceleration(
     joints: ArrayLike, lengths: ArrayLike | list | None = None, *, fps: float | None = None
 ) -> float:
-    """"Max Acc." of ProgMoGen (`get_jittor_stat(order=2, stat="max")`): joints (B, T, 22, 3) -> float.
+    """ "Max Acc." of ProgMoGen (`get_jittor_stat(order=2, stat="max")`): joints (B, T, 22, 3) -> float.
 
     Per sample, over its valid frames: a_t = x_{t+2} - 2 x_{t+1} + x_t (t = 0..L-3), |a_t|_2 per joint; the
     max over frames and joints; then the mean over samples. Units m/frame^2 as in ProgMoGen (no fps scaling);
@@ -335,6 +334,7 @@ def max_acceleration(
 # ============================================================================================================
 # HSI tasks (ProgMoGen, MaskControl Tab. 4)
 # ============================================================================================================
+
 
 def _hsi_measures(
     task: str,

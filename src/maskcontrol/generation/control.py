@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
 from maskcontrol.files import load_npy, read_json
+from maskcontrol.motion import skeleton as sk
 
 MAX_SPEC_BYTES = 20 * 1024 * 1024  # refuse larger control files
 # Targets a person of the canonical size cannot reach (scaled with the rig): higher than a raised hand, below the
@@ -160,7 +160,9 @@ def validate_length(length, *, min_frames: int = sk.MIN_FRAMES, max_frames: int 
     return length
 
 
-def control_from_spec(spec: dict, *, length: int | None = None, max_frames: int = sk.MAX_FRAMES) -> ControlSignal:
+def control_from_spec(
+    spec: dict, *, length: int | None = None, max_frames: int = sk.MAX_FRAMES
+) -> ControlSignal:
     """Build a ControlSignal from a parsed JSON spec (see the module docstring)."""
     if not isinstance(spec, dict):
         raise InputError("a control spec must be a JSON object with 'length' and 'targets'")
@@ -207,7 +209,11 @@ def parse_targets(
             raise InputError(f"{where}.weight must be {'>= 0' if allow_zero_weight else 'positive'}")
         if "frames" in target or "positions" in target:
             frames, positions = target.get("frames"), target.get("positions")
-            if not isinstance(frames, list) or not isinstance(positions, list) or len(frames) != len(positions):
+            if (
+                not isinstance(frames, list)
+                or not isinstance(positions, list)
+                or len(frames) != len(positions)
+            ):
                 raise InputError(f"{where}: 'frames' and 'positions' must be lists of the same length")
             pairs = zip(frames, positions, strict=True)
         else:
@@ -221,7 +227,9 @@ def parse_targets(
     return dense, weights
 
 
-def load_control(path: str | Path, *, length: int | None = None, max_frames: int = sk.MAX_FRAMES) -> ControlSignal:
+def load_control(
+    path: str | Path, *, length: int | None = None, max_frames: int = sk.MAX_FRAMES
+) -> ControlSignal:
     """Read a control file (.json spec or .npy (T, 22, 3) with NaN where free) and validate it."""
     path = Path(path)
     if not path.is_file():
@@ -265,7 +273,9 @@ def control_to_spec(signal: ControlSignal) -> dict:
     return {"length": signal.length, "targets": targets}
 
 
-def stack_controls(signals: list[ControlSignal], frames: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def stack_controls(
+    signals: list[ControlSignal], frames: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Batch tensors: targets (B, frames, 22, 3), mask (B, frames, 22) bool, weights (B, frames, 22)."""
     padded = [s.padded(frames) for s in signals]
     targets = torch.as_tensor(np.stack([s.targets for s in padded]))
@@ -308,15 +318,21 @@ def check_reachable(signal: ControlSignal, rig) -> None:
     height = float(positions[highest, 1])
     where = f"{sk.JOINT_NAMES[joints[highest]]} at frame {frames[highest]}"
     if height > CENTIMETRE_HINT * scale:
-        raise InputError(f"control target of {where} is {height:.4g} m high: positions look like centimetres; "
-                         "control files are in metres (divide by 100)")
+        raise InputError(
+            f"control target of {where} is {height:.4g} m high: positions look like centimetres; "
+            "control files are in metres (divide by 100)"
+        )
     if height > MAX_TARGET_HEIGHT * scale:
-        raise InputError(f"control target of {where} is {height:.3g} m high, out of a person's reach "
-                         f"(at most {MAX_TARGET_HEIGHT * scale:.3g} m); lower it")
+        raise InputError(
+            f"control target of {where} is {height:.3g} m high, out of a person's reach "
+            f"(at most {MAX_TARGET_HEIGHT * scale:.3g} m); lower it"
+        )
     lowest = int(np.argmin(positions[:, 1]))
     if positions[lowest, 1] < -MAX_DEPTH_BELOW_FLOOR * scale:
-        raise InputError(f"control target of {sk.JOINT_NAMES[joints[lowest]]} at frame {frames[lowest]} is "
-                         f"{-positions[lowest, 1]:.3g} m below the floor (y = 0); raise it")
+        raise InputError(
+            f"control target of {sk.JOINT_NAMES[joints[lowest]]} at frame {frames[lowest]} is "
+            f"{-positions[lowest, 1]:.3g} m below the floor (y = 0); raise it"
+        )
     reach = _tree_distances(rig.bone_lengths) + REACH_SLACK * scale
     for frame in np.unique(frames):
         ids = np.flatnonzero(signal.mask[frame])

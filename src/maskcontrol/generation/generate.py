@@ -28,6 +28,7 @@ from maskcontrol.generation.logits_optimization import (
     optimize_latent,
     optimize_logits,
 )
+from maskcontrol.generation.rig_solve import RigSolution, RigSolveConfig, solve_rig
 from maskcontrol.generation.schedule import OptimizationSchedule, schedule_from_name
 from maskcontrol.generation.targets import (
     ControlTensors,
@@ -36,7 +37,6 @@ from maskcontrol.generation.targets import (
     max_target_error,
 )
 from maskcontrol.generation.unmasking import SamplingConfig, predict_residual_layers, unmask_base_layer
-from maskcontrol.generation.rig_solve import RigSolution, RigSolveConfig, solve_rig
 from maskcontrol.generation.warm_start import warm_start_latent
 from maskcontrol.models.control_branch import ControlBranch, ControlledTransformer, control_input
 from maskcontrol.models.tokenizer import MotionTokenizer
@@ -64,7 +64,9 @@ class MotionModels:
 @dataclass
 class GeneratedMotion:
     features: Tensor  # (B, T, 263) de-normalised decoder output, zero after each length
-    joints: Tensor  # (B, T, 22, 3) metres, zero after each length: the rig's when solved, else `decoded_joints`
+    joints: (
+        Tensor  # (B, T, 22, 3) metres, zero after each length: the rig's when solved, else `decoded_joints`
+    )
     decoded_joints: Tensor  # (B, T, 22, 3) the decoder's joints (before the rig solve), canonical size
     # (B, N, Q) token ids sampled before the final-latent optimisation (-1 at pads): decoding them gives the
     # motion before that optimisation, not `joints` (which come from the optimised continuous latent).
@@ -123,14 +125,24 @@ class StepSteering:
         codebook = self.models.tokenizer.codebook(0)  # (K, D)
         if self.loss is not None:
             logits = optimize_logits(
-                logits, codebook, self.decode, self.loss, self.schedule.logits.at(step),
-                tolerance=self.schedule.tolerance, error_fn=self.error, pad=self.pad, generator=self.generator,
+                logits,
+                codebook,
+                self.decode,
+                self.loss,
+                self.schedule.logits.at(step),
+                tolerance=self.schedule.tolerance,
+                error_fn=self.error,
+                pad=self.pad,
+                generator=self.generator,
             )
         if self.control is not None:
             with torch.no_grad():
                 expected = des_embedding(logits, codebook, temperature=DES_TEMPERATURE)  # (B, N, D)
-                encoding = control_encoding(self.models.control_branch, self.control,
-                                            self.decode(expected.masked_fill(self.pad[..., None], 0.0)))
+                encoding = control_encoding(
+                    self.models.control_branch,
+                    self.control,
+                    self.decode(expected.masked_fill(self.pad[..., None], 0.0)),
+                )
         return logits, encoding
 
 
@@ -187,7 +199,11 @@ def generate_motion(
     guided = control is not None or objective is not None
     decode = functools.partial(decode_joints, models, lengths)
     loss = functools.partial(guidance_loss, control=control, objective=objective, lengths=lengths)
-    error = functools.partial(max_target_error, control=control) if control is not None and objective is None else None
+    error = (
+        functools.partial(max_target_error, control=control)
+        if control is not None and objective is None
+        else None
+    )
     branch = models.control_branch if control is not None and use_control_branch else None
 
     # 1. The base layer, through the control branch, with the per-step Logits Optimization.
@@ -200,10 +216,19 @@ def generate_motion(
             encoding = control_encoding(branch, control, decode(uniform.masked_fill(pad[..., None], 0.0)))
     steering = None
     if guided or branch is not None:
-        steering = StepSteering(models, schedule, decode, loss if guided else None, error,
-                                control if branch is not None else None, pad, generator)
-    ids = unmask_base_layer(model, cond, tokens, sampling, control=encoding, step_hook=steering,
-                            generator=generator)  # (B, N)
+        steering = StepSteering(
+            models,
+            schedule,
+            decode,
+            loss if guided else None,
+            error,
+            control if branch is not None else None,
+            pad,
+            generator,
+        )
+    ids = unmask_base_layer(
+        model, cond, tokens, sampling, control=encoding, step_hook=steering, generator=generator
+    )  # (B, N)
 
     # 2. The residual layers.
     if models.residual is not None:
@@ -217,13 +242,21 @@ def generate_motion(
     stage = schedule.latent
     if guided and stage.iterations > 0:
         if control is not None and stage.warm_start:
-            latent = warm_start_latent(models.tokenizer, models.normalizer, latent, targets=control.targets,
-                                       weights=control.masked_weights, pad=pad)
+            latent = warm_start_latent(
+                models.tokenizer,
+                models.normalizer,
+                latent,
+                targets=control.targets,
+                weights=control.masked_weights,
+                pad=pad,
+            )
         target_loss = differenced_target_loss if stage.differenced_residuals else joint_target_loss
-        final_loss = functools.partial(guidance_loss, control=control, objective=objective, lengths=lengths,
-                                       target_loss=target_loss)
-        latent = optimize_latent(latent, decode, final_loss, stage, tolerance=schedule.tolerance, error_fn=error,
-                                 pad=pad)
+        final_loss = functools.partial(
+            guidance_loss, control=control, objective=objective, lengths=lengths, target_loss=target_loss
+        )
+        latent = optimize_latent(
+            latent, decode, final_loss, stage, tolerance=schedule.tolerance, error_fn=error, pad=pad
+        )
 
     # 4. Decoding.
     with torch.no_grad():
@@ -232,8 +265,9 @@ def generate_motion(
         return GeneratedMotion(features, joints, joints, codes, lengths)
 
     # 5. The rig solve, at the rig's size.
-    solution = solve_rig(rig, joints * scale, features, lengths, control=rig_control, objective=rig_objective,
-                         config=rig_solve)
+    solution = solve_rig(
+        rig, joints * scale, features, lengths, control=rig_control, objective=rig_objective, config=rig_solve
+    )
     return GeneratedMotion(features, solution.joints, joints, codes, lengths, solution)
 
 

@@ -44,7 +44,9 @@ def des_embedding(
     return F.softmax(scores / temperature, dim=-1) @ codebook
 
 
-def _objective(decode_fn: DecodeFn, loss_fn: LossFn, error_fn: ErrorFn | None, embed: Callable[[Tensor], Tensor]):
+def _objective(
+    decode_fn: DecodeFn, loss_fn: LossFn, error_fn: ErrorFn | None, embed: Callable[[Tensor], Tensor]
+):
     def objective(variable: Tensor) -> tuple[Tensor, Tensor | None]:
         joints = decode_fn(embed(variable))  # (B, T, 22, 3)
         errors = error_fn(joints.detach()) if error_fn is not None else None

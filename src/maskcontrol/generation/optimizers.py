@@ -131,7 +131,9 @@ def minimize_lbfgs(
             order = (torch.arange(memory, device=x.device) + iteration) % memory
             sy_ordered = sy[:, order][:, :, order]
             diagonal = torch.diagonal(sy_ordered, dim1=1, dim2=2)
-            r = torch.triu(sy_ordered, diagonal=1) + torch.diag_embed(torch.where(diagonal > 0, diagonal, 1.0))
+            r = torch.triu(sy_ordered, diagonal=1) + torch.diag_embed(
+                torch.where(diagonal > 0, diagonal, 1.0)
+            )
             a = torch.bmm(pairs_s, g[:, :, None])[:, order]  # (B, m, 1) S^T g
             b = gamma[:, None, None] * torch.bmm(pairs_y, g[:, :, None])[:, order]  # gamma Y^T g
             p1 = torch.linalg.solve_triangular(r, a, upper=True)  # R^-1 a
@@ -140,8 +142,11 @@ def minimize_lbfgs(
             u = torch.linalg.solve_triangular(r.transpose(1, 2), middle - b, upper=False)
             u_slots, v_slots = torch.empty_like(u), torch.empty_like(p1)
             u_slots[:, order], v_slots[:, order] = u, -p1
-            hg = (gamma[:, None] * g + torch.bmm(u_slots.transpose(1, 2), pairs_s)[:, 0]
-                  + gamma[:, None] * torch.bmm(v_slots.transpose(1, 2), pairs_y)[:, 0])
+            hg = (
+                gamma[:, None] * g
+                + torch.bmm(u_slots.transpose(1, 2), pairs_s)[:, 0]
+                + gamma[:, None] * torch.bmm(v_slots.transpose(1, 2), pairs_y)[:, 0]
+            )
             direction = -hg
         else:
             direction = -g
@@ -171,8 +176,9 @@ def minimize_lbfgs(
                 break
             # Minimiser of the quadratic through f, the slope and f_trial, kept within [0.1, 0.5] x the step.
             curvature = 2 * (f_trial - f - slope * step)
-            interpolated = torch.where(curvature > 0, -slope * step * step / curvature.clamp_min(tiny),
-                                       0.5 * step)
+            interpolated = torch.where(
+                curvature > 0, -slope * step * step / curvature.clamp_min(tiny), 0.5 * step
+            )
             interpolated = torch.nan_to_num(interpolated, nan=0.1, posinf=0.5, neginf=0.1)
             interpolated = torch.minimum(torch.maximum(interpolated, 0.1 * step), 0.5 * step)
             step = torch.where(accepted, step, interpolated)

@@ -1,8 +1,8 @@
 """`MaskControlPipeline`: the one public way to generate (text, joint control, objectives), and its folders.
 
-    pipe = MaskControlPipeline.from_pretrained()            # the bundled model
-    out = pipe(["a person walks in a circle"], [120], control=[signal], seed=0)
-    out.joints  # (B, T, 22, 3) metres
+pipe = MaskControlPipeline.from_pretrained()            # the bundled model
+out = pipe(["a person walks in a circle"], [120], control=[signal], seed=0)
+out.joints  # (B, T, 22, 3) metres
 """
 
 from __future__ import annotations
@@ -16,7 +16,13 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from maskcontrol.motion import skeleton as sk
+from maskcontrol.errors import InputError
+from maskcontrol.generation.control import ControlSignal, check_reachable, stack_controls
+from maskcontrol.generation.generate import MotionModels, Objective, decode_latent, generate_motion
+from maskcontrol.generation.rig_solve import RigSolveConfig
+from maskcontrol.generation.schedule import OptimizationSchedule
+from maskcontrol.generation.targets import ControlTensors
+from maskcontrol.generation.unmasking import SamplingConfig
 from maskcontrol.models.checkpoint import (
     NORMALIZER_FILE,
     load_component,
@@ -25,19 +31,13 @@ from maskcontrol.models.checkpoint import (
     save_component,
     write_pipeline_info,
 )
-from maskcontrol.generation.control import ControlSignal, check_reachable, stack_controls
 from maskcontrol.models.control_branch import ControlBranch
-from maskcontrol.errors import InputError
-from maskcontrol.motion.features import Normalizer
-from maskcontrol.motion.rig import Rig, RigMotion, canonical_rig
-from maskcontrol.generation.rig_solve import RigSolveConfig
-from maskcontrol.generation.schedule import OptimizationSchedule
-from maskcontrol.generation.generate import MotionModels, Objective, decode_latent, generate_motion
-from maskcontrol.generation.targets import ControlTensors
-from maskcontrol.generation.unmasking import SamplingConfig
 from maskcontrol.models.text_encoders import load_text_encoder
 from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.motion.features import Normalizer
+from maskcontrol.motion.rig import Rig, RigMotion, canonical_rig
 
 MAX_TEXT_CHARS = 2000  # longer prompts are refused (the encoder truncates at 256 tokens anyway)
 
@@ -60,7 +60,9 @@ class MotionOutput:
     rig: Rig | None = None  # the skeleton of the rig solve, None when it did not run
     root: np.ndarray | None = None  # (B, T, 3) root translations of the rig motion
     rotations: np.ndarray | None = None  # (B, T, 22, 3, 3) local rotations of the rig motion
-    contacts: np.ndarray | None = None  # (B, T, 4) bool foot contacts [left ankle, left foot, right ankle, right foot]
+    contacts: np.ndarray | None = (
+        None  # (B, T, 4) bool foot contacts [left ankle, left foot, right ankle, right foot]
+    )
 
     def motion(self, i: int) -> np.ndarray:
         """Joints (length_i, 22, 3) of sample i."""
@@ -73,8 +75,12 @@ class MotionOutput:
         if self.rig is not None and self.root is not None and self.rotations is not None:
             rig_motion = RigMotion(self.rig, self.root[i, :n], self.rotations[i, :n])
         return MotionSample(
-            self.texts[i], self.joints[i, :n], self.features[i, :n], self.decoded_joints[i, :n] * self.scale,
-            rig_motion, None if self.contacts is None else self.contacts[i, :n],
+            self.texts[i],
+            self.joints[i, :n],
+            self.features[i, :n],
+            self.decoded_joints[i, :n] * self.scale,
+            rig_motion,
+            None if self.contacts is None else self.contacts[i, :n],
         )
 
     @property
@@ -185,7 +191,9 @@ class MaskControlPipeline:
                 p.requires_grad_(False)
 
     def _modules(self) -> list[nn.Module]:
-        return [m for m in (self.tokenizer, self.transformer, self.residual, self.control_branch) if m is not None]
+        return [
+            m for m in (self.tokenizer, self.transformer, self.residual, self.control_branch) if m is not None
+        ]
 
     @property
     def text_encoder(self):
@@ -196,8 +204,13 @@ class MaskControlPipeline:
     # ---------------------------------------------------------------------------------------------- files
 
     @classmethod
-    def from_pretrained(cls, model_dir: str | Path | None = None, *, device: str | torch.device = "cpu",
-                        text_encoder: str | None = None) -> MaskControlPipeline:
+    def from_pretrained(
+        cls,
+        model_dir: str | Path | None = None,
+        *,
+        device: str | torch.device = "cpu",
+        text_encoder: str | None = None,
+    ) -> MaskControlPipeline:
         """Load a model folder (default: the bundled model). Components that are absent stay None
         (residual, control); tokenizer and transformer are required."""
         model_dir = Path(model_dir) if model_dir is not None else default_model_dir()
@@ -211,10 +224,23 @@ class MaskControlPipeline:
                 raise InputError(f"model folder {model_dir} has no {required}/ (train it first)")
         tokenizer = load_component(MotionTokenizer, model_dir / "tokenizer")
         transformer = load_component(MaskedTransformer, model_dir / "transformer")
-        residual = load_component(ResidualTransformer, model_dir / "residual") if (model_dir / "residual").is_dir() else None
-        control = load_component(ControlBranch, model_dir / "control") if (model_dir / "control").is_dir() else None
-        return cls(tokenizer, transformer, residual, normalizer, control_branch=control,
-                   text_encoder=text_encoder or info.get("text_encoder", "minilm"), device=device)
+        residual = (
+            load_component(ResidualTransformer, model_dir / "residual")
+            if (model_dir / "residual").is_dir()
+            else None
+        )
+        control = (
+            load_component(ControlBranch, model_dir / "control") if (model_dir / "control").is_dir() else None
+        )
+        return cls(
+            tokenizer,
+            transformer,
+            residual,
+            normalizer,
+            control_branch=control,
+            text_encoder=text_encoder or info.get("text_encoder", "minilm"),
+            device=device,
+        )
 
     def save_pretrained(self, model_dir: str | Path, *, dtype: torch.dtype | None = None) -> None:
         """Write the pipeline folder; `dtype=torch.float16` stores weights in half precision (loaded as fp32)."""
@@ -227,13 +253,17 @@ class MaskControlPipeline:
         if self.residual is not None:
             save_component(self.residual, self.residual.config, model_dir / "residual", dtype=dtype)
         if self.control_branch is not None:
-            save_component(self.control_branch, self.control_branch.config, model_dir / "control", dtype=dtype)
+            save_component(
+                self.control_branch, self.control_branch.config, model_dir / "control", dtype=dtype
+            )
 
     # ---------------------------------------------------------------------------------------------- generation
 
     @property
     def models(self) -> MotionModels:
-        return MotionModels(self.tokenizer, self.transformer, self.residual, self.normalizer, self.control_branch)
+        return MotionModels(
+            self.tokenizer, self.transformer, self.residual, self.normalizer, self.control_branch
+        )
 
     def decode_codes(self, codes: np.ndarray, lengths: Sequence[int]) -> np.ndarray:
         """Joints (B, T, 22, 3) of token ids (B, N, Q) (-1 at pads), e.g. `MotionOutput.sampled_codes`."""
@@ -270,8 +300,11 @@ class MaskControlPipeline:
         """
         texts = validate_texts(texts)
         lengths = validate_lengths(lengths, len(texts))
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
-                                 or not -(2**63) <= int(seed) < 2**63):
+        if seed is not None and (
+            isinstance(seed, bool)
+            or not isinstance(seed, int | np.integer)
+            or not -(2**63) <= int(seed) < 2**63
+        ):
             raise InputError(f"seed must be an integer in -2**63..2**63-1, got {str(seed)[:40]}")
         controls = self._controls(control, lengths)
         rig = (rig or canonical_rig()) if finish else None
@@ -284,18 +317,33 @@ class MaskControlPipeline:
         frames = -(-max(lengths) // sk.UNIT_LENGTH) * sk.UNIT_LENGTH  # the frames the tokens cover
         control_tensors = None
         if any(c is not None for c in controls):
-            signals = [c if c is not None else ControlSignal.empty(n) for c, n in zip(controls, lengths, strict=True)]
+            signals = [
+                c if c is not None else ControlSignal.empty(n) for c, n in zip(controls, lengths, strict=True)
+            ]
             targets, mask, weights = stack_controls(signals, frames)
             control_tensors = ControlTensors(targets, mask, weights)
         result = generate_motion(
-            self.models, self.encode_text(texts), torch.tensor(lengths, device=self.device),
-            control=control_tensors, objective=objective, sampling=sampling, schedule=schedule,
-            use_control_branch=use_control_branch, rig=rig, rig_solve=rig_solve, generator=generator,
+            self.models,
+            self.encode_text(texts),
+            torch.tensor(lengths, device=self.device),
+            control=control_tensors,
+            objective=objective,
+            sampling=sampling,
+            schedule=schedule,
+            use_control_branch=use_control_branch,
+            rig=rig,
+            rig_solve=rig_solve,
+            generator=generator,
         )
         solution = result.rig_solution
         return MotionOutput(
-            texts, lengths, result.features.cpu().numpy(), result.joints.cpu().numpy(),
-            result.decoded_joints.cpu().numpy(), result.sampled_codes.cpu().numpy(), rig,
+            texts,
+            lengths,
+            result.features.cpu().numpy(),
+            result.joints.cpu().numpy(),
+            result.decoded_joints.cpu().numpy(),
+            result.sampled_codes.cpu().numpy(),
+            rig,
             None if solution is None else solution.root.cpu().numpy(),
             None if solution is None else solution.rotations.cpu().numpy(),
             None if solution is None else solution.contacts.cpu().numpy(),

@@ -28,8 +28,8 @@ from maskcontrol.generation.targets import ControlTensors, joint_target_loss, ma
 from maskcontrol.models.config import Config
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.feature_layout import FOOT_CONTACT
-from maskcontrol.motion.quaternion import cont6d_to_matrix, matrix_to_cont6d
 from maskcontrol.motion.features import joints_to_features
+from maskcontrol.motion.quaternion import cont6d_to_matrix, matrix_to_cont6d
 from maskcontrol.motion.rig import Rig, RigMotion, fit_rig, forward_kinematics
 from maskcontrol.padding import valid_mask
 
@@ -83,7 +83,9 @@ def foot_contacts(features: Tensor, joints: Tensor, lengths: Tensor, *, scale: f
     feet = joints[..., list(CONTACT_JOINTS), :]  # (B, T, 4, 3)
     low = feet[..., 1] < torch.as_tensor(CONTACT_HEIGHTS, dtype=joints.dtype, device=joints.device) * scale
     step = (feet[:, 1:, :, [0, 2]] - feet[:, :-1, :, [0, 2]]).norm(dim=-1) * sk.FPS  # (B, T-1, 4) m/s
-    speed = torch.cat([step, step[:, -1:]], dim=1)  # (B, T, 4): frame t's speed toward t+1 (last: the previous)
+    speed = torch.cat(
+        [step, step[:, -1:]], dim=1
+    )  # (B, T, 4): frame t's speed toward t+1 (last: the previous)
     slow = speed < CONTACT_SPEED * scale
     return channels & low & slow & valid_mask(lengths, joints.shape[1])[..., None]
 
@@ -134,11 +136,15 @@ def solve_rig(
         positions, six = pose(variable)
         motion = positions[:, 1:] - positions[:, :-1]  # (B, T-1, 22, 3)
         loss = config.position_weight * _per_frame_mean(((positions - generated) ** 2).sum(-1), valid)
-        loss = loss + config.velocity_weight * _per_frame_mean(((motion - generated_motion) ** 2).sum(-1), pairs)
+        loss = loss + config.velocity_weight * _per_frame_mean(
+            ((motion - generated_motion) ** 2).sum(-1), pairs
+        )
         acceleration = motion[:, 1:] - motion[:, :-1]
         loss = loss + config.smooth_weight * _per_frame_mean((acceleration**2).sum(-1), triples)
         slip = motion[:, :, list(CONTACT_JOINTS)][..., [0, 2]]  # (B, T-1, 4, 2) horizontal foot motion
-        loss = loss + config.contact_weight * ((slip**2).sum(-1) * planted).sum((1, 2)) / pairs.sum(1).clamp_min(1)
+        loss = loss + config.contact_weight * ((slip**2).sum(-1) * planted).sum((1, 2)) / pairs.sum(
+            1
+        ).clamp_min(1)
         below = torch.relu(-positions[..., 1]) * valid[..., None]  # (B, T, 22)
         loss = loss + config.floor_weight * (below**2).sum((1, 2)) / valid.sum(1).clamp_min(1)
         loss = loss + config.rotation_weight * _per_frame_mean(((six - start_6d) ** 2).sum(-1), valid)
@@ -180,8 +186,16 @@ def solve_rig_motion(
     control = None
     if signal is not None and signal.num_targets:
         control = ControlTensors(*stack_controls([signal], frames))
-    solution = solve_rig(rig, torch.as_tensor(joints)[None], torch.as_tensor(features[:frames])[None],
-                         torch.tensor([frames]), control=control, objective=objective, config=config)
-    motion = RigMotion(rig, solution.root[0].numpy().astype(np.float64),
-                       solution.rotations[0].numpy().astype(np.float64))
+    solution = solve_rig(
+        rig,
+        torch.as_tensor(joints)[None],
+        torch.as_tensor(features[:frames])[None],
+        torch.tensor([frames]),
+        control=control,
+        objective=objective,
+        config=config,
+    )
+    motion = RigMotion(
+        rig, solution.root[0].numpy().astype(np.float64), solution.rotations[0].numpy().astype(np.float64)
+    )
     return motion, solution.contacts[0].numpy()

@@ -51,7 +51,9 @@ class LatentOptimization(Config):
         if self.iterations < 0:
             raise ValueError("latent iterations must be non-negative")
         if self.optimizer not in LATENT_OPTIMIZERS:
-            raise ValueError(f"latent optimizer must be one of {', '.join(LATENT_OPTIMIZERS)}, got {self.optimizer!r}")
+            raise ValueError(
+                f"latent optimizer must be one of {', '.join(LATENT_OPTIMIZERS)}, got {self.optimizer!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -81,12 +83,16 @@ SCHEDULES: dict[str, OptimizationSchedule] = {
     # on differenced residuals, at most 40 decoder passes (40x fewer than "paper"), each sample stopping once
     # every target is within 1 cm.
     "fast": OptimizationSchedule(
-        LogitsOptimization(), LatentOptimization(40, "lbfgs", warm_start=True, differenced_residuals=True), 0.01
+        LogitsOptimization(),
+        LatentOptimization(40, "lbfgs", warm_start=True, differenced_residuals=True),
+        0.01,
     ),
     # "fast" with a 7.5x larger L-BFGS budget, for dense or many-joint control where 40 passes run out before
     # every target is within 1 cm (sparse control stops as early as with "fast").
     "accurate": OptimizationSchedule(
-        LogitsOptimization(), LatentOptimization(300, "lbfgs", warm_start=True, differenced_residuals=True), 0.01
+        LogitsOptimization(),
+        LatentOptimization(300, "lbfgs", warm_start=True, differenced_residuals=True),
+        0.01,
     ),
     # Control branch only (the ablation "without logits optimization").
     "none": OptimizationSchedule(),

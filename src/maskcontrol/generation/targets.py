@@ -44,7 +44,9 @@ def joint_target_loss(joints: Tensor, control: ControlTensors) -> Tensor:
     return squared / (3 * w.sum(dim=(1, 2, 3))).clamp_min(1e-8)
 
 
-def differenced_target_loss(joints: Tensor, control: ControlTensors, absolute_weight: float = ABSOLUTE_WEIGHT) -> Tensor:
+def differenced_target_loss(
+    joints: Tensor, control: ControlTensors, absolute_weight: float = ABSOLUTE_WEIGHT
+) -> Tensor:
     """Per-sample loss (B,) on joint targets whose residuals are differenced along each joint's controlled frames.
 
     With r(t) = pred - target at a joint's controlled frames t_1 < t_2 < ..., the terms are r(t_1) and
@@ -57,7 +59,9 @@ def differenced_target_loss(joints: Tensor, control: ControlTensors, absolute_we
     w = control.masked_weights[..., None]  # (B, T, 22, 1)
     residual = joints - control.targets  # (B, T, 22, 3)
     frames = torch.arange(mask.shape[1], device=mask.device)[None, :, None].expand_as(mask)
-    last = torch.where(mask, frames, torch.full_like(frames, -1)).cummax(dim=1).values  # latest controlled <= t
+    last = (
+        torch.where(mask, frames, torch.full_like(frames, -1)).cummax(dim=1).values
+    )  # latest controlled <= t
     previous = torch.cat([torch.full_like(last[:, :1], -1), last[:, :-1]], dim=1)  # latest controlled < t
     earlier = torch.gather(residual, 1, previous.clamp_min(0)[..., None].expand_as(residual))
     difference = residual - earlier * (previous >= 0)[..., None].to(residual.dtype)

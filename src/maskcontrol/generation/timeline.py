@@ -52,7 +52,6 @@ Python:
 
 from __future__ import annotations
 
-
 import logging
 import math
 import time
@@ -63,14 +62,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from maskcontrol.motion import skeleton as sk
-from maskcontrol.models.config import Config
-from maskcontrol.generation.control import ControlSignal
 from maskcontrol.errors import InputError
 from maskcontrol.files import read_json
+from maskcontrol.generation.control import ControlSignal
 from maskcontrol.generation.pipeline import MotionSample, validate_text
 from maskcontrol.generation.rig_solve import solve_rig_motion
 from maskcontrol.generation.schedule import OptimizationSchedule, schedule_from_name
+from maskcontrol.models.config import Config
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import joints_to_features
 from maskcontrol.motion.kinematics import facing_forward, retarget_to_canonical
 from maskcontrol.motion.rig import Rig, RigMotion, canonical_rig, rig_with_bone_lengths
@@ -668,8 +667,14 @@ class TimelineResult:
 
     def sample(self, text: str) -> MotionSample:
         """The motion as the pipeline's `MotionSample` (for writing its files)."""
-        return MotionSample(text, self.joints, self.features, self.stitched if self.stitched is not None
-                            else self.joints, self.rig_motion, self.contacts)
+        return MotionSample(
+            text,
+            self.joints,
+            self.features,
+            self.stitched if self.stitched is not None else self.joints,
+            self.rig_motion,
+            self.contacts,
+        )
 
     def report(self) -> dict:
         """The content of timeline.json."""
@@ -844,9 +849,13 @@ def validate_edit_motion(joints: np.ndarray) -> np.ndarray:
 
 @dataclass
 class EditResult:
-    joints: np.ndarray  # (T, 22, 3) metres, in the input's world frame (on the input's own bones when finished)
+    joints: (
+        np.ndarray
+    )  # (T, 22, 3) metres, in the input's world frame (on the input's own bones when finished)
     features: np.ndarray  # (T, 263) of a single window, else (T-1, 263) from the stitched joints
-    source: np.ndarray  # (T, 22, 3) the input on the canonical skeleton (what the generation's control follows)
+    source: (
+        np.ndarray
+    )  # (T, 22, 3) the input on the canonical skeleton (what the generation's control follows)
     report: dict
     stitched: np.ndarray | None = None  # (T, 22, 3) the stitched windows before the rig solve
     rig_motion: RigMotion | None = None  # the rig solve on the input's bone lengths (None with finish=False)
@@ -854,8 +863,14 @@ class EditResult:
 
     def sample(self, text: str) -> MotionSample:
         """The edited motion as the pipeline's `MotionSample` (for writing its files)."""
-        return MotionSample(text, self.joints, self.features, self.stitched if self.stitched is not None
-                            else self.joints, self.rig_motion, self.contacts)
+        return MotionSample(
+            text,
+            self.joints,
+            self.features,
+            self.stitched if self.stitched is not None else self.joints,
+            self.rig_motion,
+            self.contacts,
+        )
 
 
 def edit_motion(
@@ -923,7 +938,9 @@ def edit_motion(
     stitched, rig_motion, contacts = out.astype(np.float32), None, None
     if finish:
         rig = rig_with_bone_lengths(sk.bone_lengths(joints).mean(0))
-        signal = ControlSignal(joints, kept, kept.astype(np.float32))  # the user's own positions of kept joints
+        signal = ControlSignal(
+            joints, kept, kept.astype(np.float32)
+        )  # the user's own positions of kept joints
         # The stitched motion keeps the input's placement (not scaled): its kept joints are pulled onto the input.
         rig_motion, contacts = solve_rig_motion(rig, stitched, signal=signal)
         out = rig_motion.joints()
@@ -944,8 +961,13 @@ def edit_motion(
         "settings": {"seed": int(seed), "schedule": name, "free": free, **config.to_dict()},
     }
     return EditResult(
-        out.astype(np.float32), np.asarray(features, dtype=np.float32), source.astype(np.float32), report,
-        stitched, rig_motion, contacts,
+        out.astype(np.float32),
+        np.asarray(features, dtype=np.float32),
+        source.astype(np.float32),
+        report,
+        stitched,
+        rig_motion,
+        contacts,
     )
 
 

@@ -92,8 +92,12 @@ def classifier_free_guidance(
     if cond_scale == 1:
         return model(inputs, cond, lengths, **batched)
     doubled = {name: torch.cat([value, value]) for name, value in batched.items()}
-    both = model(torch.cat([inputs, inputs]), torch.cat([cond, torch.zeros_like(cond)]),
-                 torch.cat([lengths, lengths]), **doubled)  # (2B, N, K)
+    both = model(
+        torch.cat([inputs, inputs]),
+        torch.cat([cond, torch.zeros_like(cond)]),
+        torch.cat([lengths, lengths]),
+        **doubled,
+    )  # (2B, N, K)
     cond_logits, uncond_logits = both.chunk(2)
     return uncond_logits + cond_scale * (cond_logits - uncond_logits)
 
@@ -167,8 +171,9 @@ def unmask_base_layer(
             logits = classifier_free_guidance(model, ids, cond, lengths, config.cond_scale, **controlled)
             if step_hook is not None:
                 logits, control = step_hook(step, logits, is_masked, control)  # (B, N, K), (B, N, D)
-            predicted = sample_ids(top_k_filter(logits, config.topk_ratio), temperature=config.temperature,
-                                   generator=generator)
+            predicted = sample_ids(
+                top_k_filter(logits, config.topk_ratio), temperature=config.temperature, generator=generator
+            )
             ids = torch.where(is_masked, predicted, ids)
             confidence = F.softmax(logits, dim=-1).gather(-1, predicted[..., None])[..., 0]
             scores = confidence.masked_fill(~is_masked, PAD_SCORE)
@@ -209,7 +214,9 @@ def predict_residual_layers(
     with _eval_mode(model):
         for layer in range(1, model.num_quantizers):
             q = torch.full((b,), layer, dtype=torch.long, device=device)
-            logits = classifier_free_guidance(model, codes.clone(), cond, lengths, config.residual_cond_scale, q=q)
+            logits = classifier_free_guidance(
+                model, codes.clone(), cond, lengths, config.residual_cond_scale, q=q
+            )
             predicted = sample_ids(top_k_filter(logits, config.topk_ratio), gumbel=True, generator=generator)
             codes[..., layer] = predicted.masked_fill(~valid, -1)
     return codes

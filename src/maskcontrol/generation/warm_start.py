@@ -16,19 +16,20 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.motion import feature_layout as layout
 from maskcontrol.motion import features as F
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import Normalizer
-from maskcontrol.models.tokenizer import MotionTokenizer
 
 BUMP_WIDTH_FRAMES = 3.0  # std of the Gaussian bumps of the edit, in frames (a token is 4 frames)
 RIDGE = 1e-2  # penalty per unit squared bump weight (m^2); 1e-6 overfits the targets with wild edits
 
 # Channels the kinematics (`features_to_joints`) read besides the root's yaw rate, which the edit leaves alone
 # (the edit writes exactly these).
-EDITABLE_CHANNELS = torch.cat([torch.arange(group.start, group.stop)
-                               for group in (layout.ROOT_LIN_VEL, layout.ROOT_HEIGHT, layout.RIC)])
+EDITABLE_CHANNELS = torch.cat(
+    [torch.arange(group.start, group.stop) for group in (layout.ROOT_LIN_VEL, layout.ROOT_HEIGHT, layout.RIC)]
+)
 
 
 def bump_basis(frames: int, centres: int, width: float) -> Tensor:
@@ -134,9 +135,15 @@ def warm_start_latent(
     `weights` (B, T, 22) (zero: free); zero at `pad` (B, N)."""
     with torch.no_grad():
         decoded = normalizer.denormalize(tokenizer.decode_embedding(latent))  # (B, T, 263)
-        edited = solve_edit(decoded, targets, weights, centres=latent.shape[1], width=BUMP_WIDTH_FRAMES, ridge=RIDGE)
+        edited = solve_edit(
+            decoded, targets, weights, centres=latent.shape[1], width=BUMP_WIDTH_FRAMES, ridge=RIDGE
+        )
         # The edit as the encoder sees it, added to the sampled latent: a zero edit leaves the latent as it is.
-        both = torch.cat([F.with_consistent_velocities(edited), F.with_consistent_velocities(decoded)])  # (2B, T, 263)
-        encoded_edit, encoded_base = tokenizer.encode_latent(normalizer.normalize(both)).chunk(2)  # (B, N, D) each
+        both = torch.cat(
+            [F.with_consistent_velocities(edited), F.with_consistent_velocities(decoded)]
+        )  # (2B, T, 263)
+        encoded_edit, encoded_base = tokenizer.encode_latent(normalizer.normalize(both)).chunk(
+            2
+        )  # (B, N, D) each
         start = latent + encoded_edit - encoded_base
     return start if pad is None else start.masked_fill(pad[..., None], 0.0)

@@ -63,7 +63,9 @@ def _fsync_file(path: Path) -> None:
         os.fsync(f.fileno())
 
 
-def _write_component_files(folder: Path, module: nn.Module, config: Any, dtype: torch.dtype | None = None) -> None:
+def _write_component_files(
+    folder: Path, module: nn.Module, config: Any, dtype: torch.dtype | None = None
+) -> None:
     meta = {"format": FORMAT_VERSION, "component": type(module).__name__, "config": config.to_dict()}
     (folder / CONFIG_NAME).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     state = {name: tensor.detach().contiguous().cpu() for name, tensor in module.state_dict().items()}
@@ -154,8 +156,10 @@ def load_component(cls: type[M], folder: str | os.PathLike, *, device: str | tor
     try:
         module = cls(config)
     except (RuntimeError, MemoryError) as e:  # a config far larger than any real model (allocation failed)
-        raise InputError(f"{folder / CONFIG_NAME}: the config does not fit in memory ({type(e).__name__}); "
-                         "re-save the component") from None
+        raise InputError(
+            f"{folder / CONFIG_NAME}: the config does not fit in memory ({type(e).__name__}); "
+            "re-save the component"
+        ) from None
     try:
         module.load_state_dict(state, strict=True)
     except RuntimeError as e:
@@ -174,8 +178,10 @@ def init_weights_from(module: nn.Module, config: Any, folder: str | os.PathLike)
     theirs, ours = source.config.to_dict(), config.to_dict()  # type: ignore[attr-defined]
     if theirs != ours:
         diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
-        raise InputError(f"{folder} has another {type(module).__name__} config (differs in {', '.join(diff)}); "
-                         "initialise from a component of the same size")
+        raise InputError(
+            f"{folder} has another {type(module).__name__} config (differs in {', '.join(diff)}); "
+            "initialise from a component of the same size"
+        )
     own = module.state_dict()
     module.load_state_dict({k: v.to(own[k].dtype) for k, v in source.state_dict().items()}, strict=True)
     return module

@@ -14,8 +14,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Self
 
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.models.text_encoders import MINILM_DIM
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.feature_layout import FEATURE_DIM, RIC
 
 MAX_TOKENS = sk.MAX_FRAMES // sk.UNIT_LENGTH  # 49 tokens for the 196-frame window
@@ -156,7 +156,9 @@ class ResidualTransformerConfig(TransformerConfig):
             isinstance(self.num_quantizers, int) and self.num_quantizers >= 2,
             f"num_quantizers must be >= 2 for a residual transformer, got {self.num_quantizers!r}",
         )
-        require(isinstance(self.share_weight, bool), f"share_weight must be a bool, got {self.share_weight!r}")
+        require(
+            isinstance(self.share_weight, bool), f"share_weight must be a bool, got {self.share_weight!r}"
+        )
 
 
 @dataclass(frozen=True)
@@ -214,15 +216,48 @@ class _Sizes:
 
 _PRESETS: dict[str, _Sizes] = {
     # Unit tests: a forward+backward of every component takes milliseconds on one CPU core.
-    "tiny": _Sizes(width=32, depth=2, vq_dropout=0.0, code_dim=16, num_codes=32, num_quantizers=3,
-                   latent_dim=32, num_layers=2, num_heads=2, ff_size=64, dropout=0.1),
+    "tiny": _Sizes(
+        width=32,
+        depth=2,
+        vq_dropout=0.0,
+        code_dim=16,
+        num_codes=32,
+        num_quantizers=3,
+        latent_dim=32,
+        num_layers=2,
+        num_heads=2,
+        ff_size=64,
+        dropout=0.1,
+    ),
     # Trainable from scratch on 2 CPU cores on a synthetic data set, each stage in about an hour.
     # 256 codes (not 512) so a 64-window batch still gives every code several vectors per EMA update.
-    "small": _Sizes(width=256, depth=3, vq_dropout=0.2, code_dim=256, num_codes=256, num_quantizers=6,
-                    latent_dim=256, num_layers=4, num_heads=4, ff_size=1024, dropout=0.1),
+    "small": _Sizes(
+        width=256,
+        depth=3,
+        vq_dropout=0.2,
+        code_dim=256,
+        num_codes=256,
+        num_quantizers=6,
+        latent_dim=256,
+        num_layers=4,
+        num_heads=4,
+        ff_size=1024,
+        dropout=0.1,
+    ),
     # The published MoMask / MaskControl sizes (rvq_nq6_dc512_nc512, t2m_nlayer8_nhead6_ld384_ff1024).
-    "paper": _Sizes(width=512, depth=3, vq_dropout=0.2, code_dim=512, num_codes=512, num_quantizers=6,
-                    latent_dim=384, num_layers=8, num_heads=6, ff_size=1024, dropout=0.2),
+    "paper": _Sizes(
+        width=512,
+        depth=3,
+        vq_dropout=0.2,
+        code_dim=512,
+        num_codes=512,
+        num_quantizers=6,
+        latent_dim=384,
+        num_layers=8,
+        num_heads=6,
+        ff_size=1024,
+        dropout=0.2,
+    ),
 }
 
 PRESET_NAMES: tuple[str, ...] = tuple(_PRESETS)
@@ -239,12 +274,22 @@ def preset(name: str, *, cond_dim: int = MINILM_DIM) -> ModelConfig:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
     s = _PRESETS[name]
     tokenizer = TokenizerConfig(
-        width=s.width, depth=s.depth, dropout=s.vq_dropout, code_dim=s.code_dim, num_codes=s.num_codes,
+        width=s.width,
+        depth=s.depth,
+        dropout=s.vq_dropout,
+        code_dim=s.code_dim,
+        num_codes=s.num_codes,
         num_quantizers=s.num_quantizers,
     )
     shared = dict(
-        num_codes=s.num_codes, code_dim=s.code_dim, latent_dim=s.latent_dim, num_layers=s.num_layers,
-        num_heads=s.num_heads, ff_size=s.ff_size, dropout=s.dropout, cond_dim=cond_dim,
+        num_codes=s.num_codes,
+        code_dim=s.code_dim,
+        latent_dim=s.latent_dim,
+        num_layers=s.num_layers,
+        num_heads=s.num_heads,
+        ff_size=s.ff_size,
+        dropout=s.dropout,
+        cond_dim=cond_dim,
     )
     return ModelConfig(
         tokenizer=tokenizer,

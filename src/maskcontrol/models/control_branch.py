@@ -19,10 +19,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from maskcontrol.motion import skeleton as sk
-from maskcontrol.models.config import TokenizerConfig, TransformerConfig, Config
+from maskcontrol.models.config import Config, TokenizerConfig, TransformerConfig
 from maskcontrol.models.tokenizer import Encoder
 from maskcontrol.models.transformer import MaskedTransformer
+from maskcontrol.motion import skeleton as sk
 
 CHANNELS_PER_JOINT = 7  # target xyz, residual xyz, mask
 

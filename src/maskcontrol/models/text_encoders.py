@@ -325,7 +325,10 @@ class MiniLMTextEncoder(_FrozenEncoder):
 WEIGHTS_FILE = "model.safetensors"
 WEIGHTS_INDEX_FILE = "model.safetensors.index.json"  # a sharded checkpoint: weight name -> shard file
 PICKLED_WEIGHT_FILES = ("pytorch_model.bin", "pytorch_model.bin.index.json")  # refused, never opened
-TEXT_WEIGHT_PREFIXES = ("text_model.", "text_projection.")  # a CLIPModel's text tower, as the text model names it
+TEXT_WEIGHT_PREFIXES = (
+    "text_model.",
+    "text_projection.",
+)  # a CLIPModel's text tower, as the text model names it
 
 
 def _clip_text_config(transformers, folder: Path):  # noqa: ANN001, ANN202 (transformers is optional)
@@ -355,8 +358,10 @@ def _clip_text_weights(folder: Path) -> dict[str, Tensor]:
             raise InputError(f"CLIP folder {folder}: {WEIGHTS_INDEX_FILE} has no weight_map of file names")
         names = sorted(set(weight_map.values()))
         if any(Path(name).name != name or not name.endswith(".safetensors") for name in names):
-            raise InputError(f"CLIP folder {folder}: {WEIGHTS_INDEX_FILE} names a shard that is not a "
-                             ".safetensors file in the folder")
+            raise InputError(
+                f"CLIP folder {folder}: {WEIGHTS_INDEX_FILE} names a shard that is not a "
+                ".safetensors file in the folder"
+            )
         shards = [folder / name for name in names]
     state: dict[str, Tensor] = {}
     for shard in shards:

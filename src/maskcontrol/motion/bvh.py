@@ -44,10 +44,18 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
 from maskcontrol.files import atomic_write
-from maskcontrol.motion.quaternion import euler_to_quat, matrix_to_quat, qbetween, qinv, qmul, qrot, quat_to_euler
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.motion.quaternion import (
+    euler_to_quat,
+    matrix_to_quat,
+    qbetween,
+    qinv,
+    qmul,
+    qrot,
+    quat_to_euler,
+)
 
 Units = Literal["m", "cm", "mm"]
 UNIT_SCALE: dict[str, float] = {"m": 1.0, "cm": 100.0, "mm": 1000.0}  # file units per metre
@@ -366,7 +374,9 @@ def format_bvh(
     hierarchy, local_quats, root = solve_bvh_pose(
         joints, bone_lengths=bone_lengths, helper_joints=helper_joints, names=list(name_list)
     )
-    return format_bvh_hierarchy(hierarchy, local_quats, root, rate, units=units, rotation_order=rotation_order)
+    return format_bvh_hierarchy(
+        hierarchy, local_quats, root, rate, units=units, rotation_order=rotation_order
+    )
 
 
 def format_bvh_hierarchy(
@@ -604,20 +614,27 @@ def _header_value(pattern: str, text: str, source: str, missing: str) -> tuple[s
 
 
 def _parse_motion(motion: str, source: str) -> tuple[int, float, str]:
-    frames_text, rest = _header_value(r"\s*Frames:\s*(\S+)[ \t]*\r?\n", motion, source,
-                                      "MOTION section has no 'Frames:' line")
+    frames_text, rest = _header_value(
+        r"\s*Frames:\s*(\S+)[ \t]*\r?\n", motion, source, "MOTION section has no 'Frames:' line"
+    )
     try:
         frames = int(frames_text)
     except ValueError:
         raise InputError(f"{source}: 'Frames:' must be a whole number, got {frames_text[:40]!r}") from None
-    time_text, rest = _header_value(r"\s*Frame\s+Time:\s*(\S+)[ \t]*(?:\r?\n|$)", rest, source,
-                                    "MOTION section has no 'Frame Time:' line after 'Frames:'")
+    time_text, rest = _header_value(
+        r"\s*Frame\s+Time:\s*(\S+)[ \t]*(?:\r?\n|$)",
+        rest,
+        source,
+        "MOTION section has no 'Frame Time:' line after 'Frames:'",
+    )
     try:
         frame_time = float(time_text)
     except ValueError:
         frame_time = float("nan")
     if not (math.isfinite(frame_time) and frame_time > 0):
-        raise InputError(f"{source}: 'Frame Time:' must be a positive number of seconds, got {time_text[:40]!r}")
+        raise InputError(
+            f"{source}: 'Frame Time:' must be a positive number of seconds, got {time_text[:40]!r}"
+        )
     return frames, frame_time, rest
 
 

@@ -10,9 +10,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from maskcontrol.motion import skeleton as sk
 from maskcontrol.errors import InputError
 from maskcontrol.files import load_npy, save_npy
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.feature_layout import (
     FEATURE_DIM,
     FOOT_CONTACT,
@@ -185,7 +185,9 @@ def features_to_joints(features: Tensor | np.ndarray, lengths: Tensor | list[int
     if isinstance(features, np.ndarray):
         features = torch.as_tensor(features)
     if features.shape[-1] != FEATURE_DIM:
-        raise InputError(f"features must have {FEATURE_DIM} values per frame, got shape {tuple(features.shape)}")
+        raise InputError(
+            f"features must have {FEATURE_DIM} values per frame, got shape {tuple(features.shape)}"
+        )
     return _mask_padding(_joints_on_path(features, *_root_path(features)), lengths)
 
 
@@ -207,7 +209,9 @@ def with_consistent_velocities(features: Tensor) -> Tensor:
     # Into the facing frame: the inverse of `_unturn`, i.e. the turn by +2h.
     x, z = _unturn(cos[..., :-1, None], -sin[..., :-1, None], step[..., 0], step[..., 2])
     local = torch.stack([x, step[..., 1], z], dim=-1).flatten(-2)  # (..., T-1, 66)
-    edited = torch.cat([features[..., :-1, :LOCAL_VEL.start], local, features[..., :-1, LOCAL_VEL.stop:]], dim=-1)
+    edited = torch.cat(
+        [features[..., :-1, : LOCAL_VEL.start], local, features[..., :-1, LOCAL_VEL.stop :]], dim=-1
+    )
     return torch.cat([edited, features[..., -1:, :]], dim=-2)  # (..., T, 263)
 
 
@@ -268,7 +272,9 @@ class Normalizer:
         return features * self.std + self.mean
 
     def save(self, path: str | Path) -> None:
-        save_npy(path, np.stack([self.mean, self.std]))  # atomic: ranks of a multi-process run write it at once
+        save_npy(
+            path, np.stack([self.mean, self.std])
+        )  # atomic: ranks of a multi-process run write it at once
 
     @classmethod
     def load(cls, path: str | Path) -> Normalizer:

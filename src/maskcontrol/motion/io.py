@@ -18,12 +18,12 @@ from typing import Literal
 import numpy as np
 import torch
 
+from maskcontrol.errors import InputError
+from maskcontrol.files import load_npy, save_npy
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.bvh import read_bvh, resample_joints, write_bvh
-from maskcontrol.errors import InputError
-from maskcontrol.motion.features import features_to_joints, joints_to_features
 from maskcontrol.motion.feature_layout import FEATURE_DIM
-from maskcontrol.files import load_npy, save_npy
+from maskcontrol.motion.features import features_to_joints, joints_to_features
 
 MotionKind = Literal["joints", "features", "bvh"]
 TARGETS: tuple[str, ...] = ("joints", "features", "bvh")
@@ -84,8 +84,10 @@ def _check_range(joints: np.ndarray, source: str) -> np.ndarray:
     if not np.isfinite(joints).all():
         raise InputError(f"{source}: the joint positions contain NaN or infinite values")
     if joints.size and np.abs(joints).max() > sk.MAX_COORDINATE:
-        raise InputError(f"{source}: joint positions must be within +-{sk.MAX_COORDINATE:g} m (metres, Y up), "
-                         f"got {np.abs(joints).max():.3g}")
+        raise InputError(
+            f"{source}: joint positions must be within +-{sk.MAX_COORDINATE:g} m (metres, Y up), "
+            f"got {np.abs(joints).max():.3g}"
+        )
     return joints
 
 

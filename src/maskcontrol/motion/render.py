@@ -34,9 +34,9 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Polygon, Rectangle
 from PIL import Image
 
-from maskcontrol.motion import skeleton
 from maskcontrol.errors import InputError
 from maskcontrol.files import atomic_output
+from maskcontrol.motion import skeleton
 
 # One colour per kinematic chain, in the order of skeleton.KINEMATIC_CHAINS: the body's left in blues, its
 # right in reds and oranges, so a mirrored motion is easy to spot.
@@ -56,8 +56,16 @@ REGION_COLOUR = "#2ca02c"
 TEXT_COLOUR = "#333333"
 # Joint colours of the top view, assigned in the order the joints are plotted.
 TRAJECTORY_COLOURS: tuple[str, ...] = (
-    "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd",
-    "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f",
+    "#1f77b4",
+    "#d62728",
+    "#2ca02c",
+    "#ff7f0e",
+    "#9467bd",
+    "#8c564b",
+    "#e377c2",
+    "#17becf",
+    "#bcbd22",
+    "#7f7f7f",
 )
 
 ANIMATION_SUFFIXES = (".mp4", ".gif")
@@ -106,7 +114,10 @@ class _Camera:
 
     @classmethod
     def looking_at(
-        cls, centre: np.ndarray, distance: float, azimuth_deg: float = CAMERA_AZIMUTH_DEG,
+        cls,
+        centre: np.ndarray,
+        distance: float,
+        azimuth_deg: float = CAMERA_AZIMUTH_DEG,
         elevation_deg: float = CAMERA_ELEVATION_DEG,
     ) -> _Camera:
         """A camera `distance` metres from `centre`, looking at it from the given direction."""
@@ -349,8 +360,16 @@ def _camera_path(joints: np.ndarray, overlay_points: np.ndarray, camera: str, fp
         high = np.array([extent[1], max(scene_points[:, 1].max(), 1.0), extent[3]])
         distance = CAMERA_DISTANCE_FACTOR * float(np.linalg.norm(high - low) / 2)
         fixed = _Camera.looking_at((low + high) / 2, distance)
-        corners = _on_floor(np.array([[extent[0], extent[2]], [extent[0], extent[3]],
-                                      [extent[1], extent[2]], [extent[1], extent[3]]]))
+        corners = _on_floor(
+            np.array(
+                [
+                    [extent[0], extent[2]],
+                    [extent[0], extent[3]],
+                    [extent[1], extent[2]],
+                    [extent[1], extent[3]],
+                ]
+            )
+        )
         x_limits, y_limits = _square_limits(fixed.project(np.concatenate([corners, scene_points]))[0])
         return _CameraPath([fixed] * num_frames, np.repeat(extent[None], num_frames, 0), x_limits, y_limits)
 
@@ -448,8 +467,17 @@ def _animation_frames(
     # Sets of separate segments are single Line2D polylines broken by NaN rows: one path to draw, not many.
     floor = axes.plot([], [], color=FLOOR_COLOUR, linewidth=0.8 * scale, zorder=0)[0]
     region_patches = [
-        axes.add_patch(Polygon(np.zeros((0, 2)), closed=True, facecolor=REGION_COLOUR,
-                               edgecolor=REGION_COLOUR, alpha=0.3, linewidth=1.5 * scale, zorder=1))
+        axes.add_patch(
+            Polygon(
+                np.zeros((0, 2)),
+                closed=True,
+                facecolor=REGION_COLOUR,
+                edgecolor=REGION_COLOUR,
+                alpha=0.3,
+                linewidth=1.5 * scale,
+                zorder=1,
+            )
+        )
         for _ in regions
     ]
     # Each obstacle: its wireframe segments (N, 2, 3), their line, and for a sphere a translucent disc.
@@ -469,25 +497,62 @@ def _animation_frames(
     if targets is not None:
         has_target = np.isfinite(targets).all(-1)  # (T, 22)
         all_targets = targets[has_target]  # (N, 3)
-    faint_targets = axes.plot([], [], linestyle="none", marker="o", markersize=2.5 * scale,
-                              color=TARGET_COLOUR, alpha=0.4, zorder=4)[0]
+    faint_targets = axes.plot(
+        [], [], linestyle="none", marker="o", markersize=2.5 * scale, color=TARGET_COLOUR, alpha=0.4, zorder=4
+    )[0]
     chain_lines = [
-        axes.plot([], [], color=CHAIN_COLOURS[name], linewidth=3.0 * scale, marker="o",
-                  markersize=3.0 * scale, solid_capstyle="round")[0]
+        axes.plot(
+            [],
+            [],
+            color=CHAIN_COLOURS[name],
+            linewidth=3.0 * scale,
+            marker="o",
+            markersize=3.0 * scale,
+            solid_capstyle="round",
+        )[0]
         for name in CHAIN_NAMES
     ]
-    head_marker = axes.plot([], [], linestyle="none", marker="o", markersize=9.0 * scale,
-                            color=CHAIN_COLOURS["spine"])[0]
-    target_links = axes.plot([], [], color=TARGET_COLOUR, linewidth=1.0 * scale, linestyle="dashed",
-                             zorder=20)[0]
-    target_rings = axes.plot([], [], linestyle="none", marker="o", markersize=10.0 * scale,
-                             markerfacecolor="none", markeredgecolor=TARGET_COLOUR,
-                             markeredgewidth=1.5 * scale, zorder=21)[0]
+    head_marker = axes.plot(
+        [], [], linestyle="none", marker="o", markersize=9.0 * scale, color=CHAIN_COLOURS["spine"]
+    )[0]
+    target_links = axes.plot(
+        [], [], color=TARGET_COLOUR, linewidth=1.0 * scale, linestyle="dashed", zorder=20
+    )[0]
+    target_rings = axes.plot(
+        [],
+        [],
+        linestyle="none",
+        marker="o",
+        markersize=10.0 * scale,
+        markerfacecolor="none",
+        markeredgecolor=TARGET_COLOUR,
+        markeredgewidth=1.5 * scale,
+        zorder=21,
+    )[0]
     if title:
-        axes.text(0.5, 0.985, title, transform=axes.transAxes, ha="center", va="top", fontsize=12 * scale,
-                  color=TEXT_COLOUR, zorder=30)
-    clock = axes.text(0.015, 0.015, "", transform=axes.transAxes, ha="left", va="bottom", fontsize=10 * scale,
-                      family="monospace", color=TEXT_COLOUR, zorder=30)
+        axes.text(
+            0.5,
+            0.985,
+            title,
+            transform=axes.transAxes,
+            ha="center",
+            va="top",
+            fontsize=12 * scale,
+            color=TEXT_COLOUR,
+            zorder=30,
+        )
+    clock = axes.text(
+        0.015,
+        0.015,
+        "",
+        transform=axes.transAxes,
+        ha="left",
+        va="bottom",
+        fontsize=10 * scale,
+        family="monospace",
+        color=TEXT_COLOUR,
+        zorder=30,
+    )
 
     def place_scene(view: _Camera, floor_window: np.ndarray) -> None:
         """Project the floor and the overlays, which do not move in the world, through this frame's camera."""
@@ -509,8 +574,16 @@ def _animation_frames(
     # rest is animated: matplotlib leaves it out of that drawing and each frame draws it by hand, in zorder.
     # Obstacles are always animated: they go in front of the body or behind it, frame by frame.
     scene_artists = [floor, *region_patches, faint_targets]
-    moving_artists = [trail_line, *chain_lines, head_marker, target_links, target_rings, clock,
-                      *obstacle_edges, *obstacle_fills.values()]
+    moving_artists = [
+        trail_line,
+        *chain_lines,
+        head_marker,
+        target_links,
+        target_rings,
+        clock,
+        *obstacle_edges,
+        *obstacle_fills.values(),
+    ]
     if camera == "follow":
         moving_artists += scene_artists
     else:
@@ -562,8 +635,15 @@ def _gif_palette() -> Image.Image:
     Agg antialiasing and alpha produce almost only such blends, so nearest-colour mapping to this palette is
     faithful, needs no look at the frames (they are streamed) and is fast.
     """
-    colours = [*CHAIN_COLOURS.values(), FLOOR_COLOUR, TRAIL_COLOUR, TARGET_COLOUR, OBSTACLE_COLOUR,
-               REGION_COLOUR, TEXT_COLOUR]
+    colours = [
+        *CHAIN_COLOURS.values(),
+        FLOOR_COLOUR,
+        TRAIL_COLOUR,
+        TARGET_COLOUR,
+        OBSTACLE_COLOUR,
+        REGION_COLOUR,
+        TEXT_COLOUR,
+    ]
     levels = (255 - 1) // len(colours)  # white itself is entry 0
     strength = np.linspace(0.0, 1.0, levels + 1)[1:, None]  # (levels, 1)
     entries = [np.full((1, 3), 255.0)]
@@ -652,8 +732,15 @@ def render_animation(
     with atomic_output(output) as partial:
         if output.suffix.lower() == ".mp4":
             writer = imageio.get_writer(
-                partial, format="FFMPEG", mode="I", fps=float(fps), codec="libx264", pixelformat="yuv420p",
-                quality=MP4_QUALITY, macro_block_size=MACRO_BLOCK, ffmpeg_log_level="error",
+                partial,
+                format="FFMPEG",
+                mode="I",
+                fps=float(fps),
+                codec="libx264",
+                pixelformat="yuv420p",
+                quality=MP4_QUALITY,
+                macro_block_size=MACRO_BLOCK,
+                ffmpeg_log_level="error",
                 output_params=["-preset", MP4_PRESET],
             )
             try:  # not `with writer`: its __exit__ leaves ffmpeg running (and writing) after an error
@@ -667,8 +754,15 @@ def render_animation(
                 Image.fromarray(frame).convert("RGB").quantize(palette=palette, dither=Image.Dither.NONE)
                 for frame in frames
             ]
-            images[0].save(partial, format="GIF", save_all=True, append_images=images[1:],
-                           duration=round(1000 / fps), loop=0, optimize=False)
+            images[0].save(
+                partial,
+                format="GIF",
+                save_all=True,
+                append_images=images[1:],
+                duration=round(1000 / fps),
+                loop=0,
+                optimize=False,
+            )
     return output
 
 
@@ -748,8 +842,9 @@ def plot_top_view(
     axes = figure.add_subplot()
     axes.set_aspect("equal", adjustable="datalim")
     for polygon in parsed_regions:
-        axes.add_patch(Polygon(polygon, closed=True, facecolor=REGION_COLOUR, edgecolor=REGION_COLOUR,
-                               alpha=0.25))
+        axes.add_patch(
+            Polygon(polygon, closed=True, facecolor=REGION_COLOUR, edgecolor=REGION_COLOUR, alpha=0.25)
+        )
     for obstacle in parsed_obstacles:
         if isinstance(obstacle, _Sphere):
             patch = Circle((obstacle.center[0], obstacle.center[2]), obstacle.radius)
@@ -772,15 +867,34 @@ def plot_top_view(
         for joint in np.flatnonzero(has_target.any(0)):
             colour_of.setdefault(int(joint), TRAJECTORY_COLOURS[len(colour_of) % len(TRAJECTORY_COLOURS)])
             points = targets[has_target[:, joint], joint]
-            axes.plot(points[:, 0], points[:, 2], linestyle="none", marker="x", markersize=5,
-                      color=colour_of[joint], zorder=4)
+            axes.plot(
+                points[:, 0],
+                points[:, 2],
+                linestyle="none",
+                marker="x",
+                markersize=5,
+                color=colour_of[joint],
+                zorder=4,
+            )
     for joint in joint_ids:
         path_xz = joints[:, joint][:, [0, 2]]  # (T, 2)
-        axes.plot(path_xz[:, 0], path_xz[:, 1], color=colour_of[joint], linewidth=1.8, zorder=3,
-                  label=skeleton.JOINT_NAMES[joint])
+        axes.plot(
+            path_xz[:, 0],
+            path_xz[:, 1],
+            color=colour_of[joint],
+            linewidth=1.8,
+            zorder=3,
+            label=skeleton.JOINT_NAMES[joint],
+        )
         for end, marker, marker_size in ((0, "o", 8), (-1, "s", 7)):
-            axes.plot(*path_xz[end], marker=marker, color=colour_of[joint], markeredgecolor="white",
-                      markersize=marker_size, zorder=5)
+            axes.plot(
+                *path_xz[end],
+                marker=marker,
+                color=colour_of[joint],
+                markeredgecolor="white",
+                markersize=marker_size,
+                zorder=5,
+            )
 
     legend_handles, _ = axes.get_legend_handles_labels()
     legend_handles += [

@@ -40,8 +40,12 @@ class Rig:
     end_sites: np.ndarray  # (22, 3) End Site offset of each leaf joint in its own frame (zero elsewhere)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "offsets", np.asarray(self.offsets, dtype=np.float64).reshape(sk.NUM_JOINTS, 3))
-        object.__setattr__(self, "end_sites", np.asarray(self.end_sites, dtype=np.float64).reshape(sk.NUM_JOINTS, 3))
+        object.__setattr__(
+            self, "offsets", np.asarray(self.offsets, dtype=np.float64).reshape(sk.NUM_JOINTS, 3)
+        )
+        object.__setattr__(
+            self, "end_sites", np.asarray(self.end_sites, dtype=np.float64).reshape(sk.NUM_JOINTS, 3)
+        )
         if len(self.names) != sk.NUM_JOINTS or len(set(self.names)) != sk.NUM_JOINTS:
             raise InputError(f"a rig needs {sk.NUM_JOINTS} distinct joint names")
         if not np.isfinite(self.offsets).all() or not np.isfinite(self.end_sites).all():
@@ -56,15 +60,27 @@ class Rig:
     def leg_length(self) -> float:
         """Mean thigh + shin length in metres (the retargeting scale of HumanML3D)."""
         lengths = self.bone_lengths
-        return float(np.mean([lengths[sk.LEFT_KNEE] + lengths[sk.LEFT_ANKLE],
-                              lengths[sk.RIGHT_KNEE] + lengths[sk.RIGHT_ANKLE]]))
+        return float(
+            np.mean(
+                [
+                    lengths[sk.LEFT_KNEE] + lengths[sk.LEFT_ANKLE],
+                    lengths[sk.RIGHT_KNEE] + lengths[sk.RIGHT_ANKLE],
+                ]
+            )
+        )
 
     @property
     def scale(self) -> float:
         """This rig's size relative to the canonical skeleton (leg length ratio)."""
         canonical = sk.BONE_LENGTHS
-        return self.leg_length / float(np.mean([canonical[sk.LEFT_KNEE] + canonical[sk.LEFT_ANKLE],
-                                                canonical[sk.RIGHT_KNEE] + canonical[sk.RIGHT_ANKLE]]))
+        return self.leg_length / float(
+            np.mean(
+                [
+                    canonical[sk.LEFT_KNEE] + canonical[sk.LEFT_ANKLE],
+                    canonical[sk.RIGHT_KNEE] + canonical[sk.RIGHT_ANKLE],
+                ]
+            )
+        )
 
     def rest_positions(self) -> np.ndarray:
         """(22, 3) joint positions of the rest pose with the root at the origin."""
@@ -192,7 +208,9 @@ def fit_rig(rig: Rig, joints: Tensor) -> tuple[Tensor, Tensor]:
         else:
             rest = offsets[list(children)].expand(*lead, len(children), 3)  # (..., K, 3)
             target = joints[..., list(children), :] - rebuilt[joint][..., None, :]
-            target = target / target.norm(dim=-1, keepdim=True).clamp_min(1e-12) * rest.norm(dim=-1, keepdim=True)
+            target = (
+                target / target.norm(dim=-1, keepdim=True).clamp_min(1e-12) * rest.norm(dim=-1, keepdim=True)
+            )
             rotation = bvh.kabsch(rest, target)
         world[joint] = rotation
         local[joint] = parent_world.transpose(-1, -2) @ rotation
@@ -216,8 +234,9 @@ class RigMotion:
 
     def joints(self) -> np.ndarray:
         """(T, 22, 3) joint positions (forward kinematics)."""
-        positions, _ = forward_kinematics(torch.as_tensor(self.rig.offsets), torch.as_tensor(self.root),
-                                          torch.as_tensor(self.rotations))
+        positions, _ = forward_kinematics(
+            torch.as_tensor(self.rig.offsets), torch.as_tensor(self.root), torch.as_tensor(self.rotations)
+        )
         return positions.numpy()
 
     def quaternions(self) -> np.ndarray:
@@ -257,17 +276,25 @@ def _slerp(a: np.ndarray, b: np.ndarray, weight: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
-def rig_bvh_text(motion: RigMotion, *, fps: float = sk.FPS, units: bvh.Units = "m", rotation_order: str = "ZYX") -> str:
+def rig_bvh_text(
+    motion: RigMotion, *, fps: float = sk.FPS, units: bvh.Units = "m", rotation_order: str = "ZYX"
+) -> str:
     """The BVH text of a rig motion: the rig's 22 joints (no helper bones), one rotation per joint."""
     motion = motion.resampled(fps)
     hierarchy = [
-        bvh.ExportJoint(motion.rig.names[j], sk.PARENTS[j], motion.rig.offsets[j].copy(), j,
-                        tuple(motion.rig.end_sites[j]) if not bvh.CHILDREN[j] else None)
+        bvh.ExportJoint(
+            motion.rig.names[j],
+            sk.PARENTS[j],
+            motion.rig.offsets[j].copy(),
+            j,
+            tuple(motion.rig.end_sites[j]) if not bvh.CHILDREN[j] else None,
+        )
         for j in range(sk.NUM_JOINTS)
     ]
     quats = torch.as_tensor(motion.quaternions())
-    return bvh.format_bvh_hierarchy(hierarchy, quats, torch.as_tensor(motion.root), fps, units=units,
-                                    rotation_order=rotation_order)
+    return bvh.format_bvh_hierarchy(
+        hierarchy, quats, torch.as_tensor(motion.root), fps, units=units, rotation_order=rotation_order
+    )
 
 
 def write_rig_bvh(path: str | Path, motion: RigMotion, **options) -> None:
@@ -275,7 +302,9 @@ def write_rig_bvh(path: str | Path, motion: RigMotion, **options) -> None:
     atomic_write(path, rig_bvh_text(motion, **options))
 
 
-def write_rig_npz(path: str | Path, motion: RigMotion, *, contacts: np.ndarray, extra: dict | None = None) -> None:
+def write_rig_npz(
+    path: str | Path, motion: RigMotion, *, contacts: np.ndarray, extra: dict | None = None
+) -> None:
     """An npz with what downstream tools want: fps, joint names (ours and the rig's), parents, rest offsets,
     root translation (T, 3), local rotations as quaternions (T, 22, 4) (w, x, y, z), global positions
     (T, 22, 3), foot contacts (T, 4) [left ankle, left foot, right ankle, right foot], and `extra` arrays

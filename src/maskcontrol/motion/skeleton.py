@@ -39,18 +39,55 @@ LEFT_WRIST = 20
 RIGHT_WRIST = 21
 
 JOINT_NAMES: tuple[str, ...] = (
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
-    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck",
-    "left_collar", "right_collar", "head", "left_shoulder", "right_shoulder",
-    "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "spine1",
+    "left_knee",
+    "right_knee",
+    "spine2",
+    "left_ankle",
+    "right_ankle",
+    "spine3",
+    "left_foot",
+    "right_foot",
+    "neck",
+    "left_collar",
+    "right_collar",
+    "head",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
 )
 JOINT_IDS: dict[str, int] = {name: i for i, name in enumerate(JOINT_NAMES)}
 
 # Parent of each joint (-1 for the root).
 PARENTS: tuple[int, ...] = (
-    -1, PELVIS, PELVIS, PELVIS, LEFT_HIP, RIGHT_HIP, SPINE1, LEFT_KNEE, RIGHT_KNEE, SPINE2,
-    LEFT_ANKLE, RIGHT_ANKLE, SPINE3, SPINE3, SPINE3, NECK, LEFT_COLLAR, RIGHT_COLLAR,
-    LEFT_SHOULDER, RIGHT_SHOULDER, LEFT_ELBOW, RIGHT_ELBOW,
+    -1,
+    PELVIS,
+    PELVIS,
+    PELVIS,
+    LEFT_HIP,
+    RIGHT_HIP,
+    SPINE1,
+    LEFT_KNEE,
+    RIGHT_KNEE,
+    SPINE2,
+    LEFT_ANKLE,
+    RIGHT_ANKLE,
+    SPINE3,
+    SPINE3,
+    SPINE3,
+    NECK,
+    LEFT_COLLAR,
+    RIGHT_COLLAR,
+    LEFT_SHOULDER,
+    RIGHT_SHOULDER,
+    LEFT_ELBOW,
+    RIGHT_ELBOW,
 )
 
 # The five kinematic chains of HumanML3D (`t2m_kinematic_chain`), each starting at its root joint.
@@ -65,9 +102,27 @@ KINEMATIC_CHAINS = (RIGHT_LEG_CHAIN, LEFT_LEG_CHAIN, SPINE_CHAIN, RIGHT_ARM_CHAI
 # The body faces +Z, its left side is +X, up is +Y.
 RAW_OFFSETS = np.array(
     [
-        [0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, -1, 0], [0, 1, 0],
-        [0, -1, 0], [0, -1, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1], [0, 1, 0], [1, 0, 0],
-        [-1, 0, 0], [0, 0, 1], [0, -1, 0], [0, -1, 0], [0, -1, 0], [0, -1, 0], [0, -1, 0],
+        [0, 0, 0],
+        [1, 0, 0],
+        [-1, 0, 0],
+        [0, 1, 0],
+        [0, -1, 0],
+        [0, -1, 0],
+        [0, 1, 0],
+        [0, -1, 0],
+        [0, -1, 0],
+        [0, 1, 0],
+        [0, 0, 1],
+        [0, 0, 1],
+        [0, 1, 0],
+        [1, 0, 0],
+        [-1, 0, 0],
+        [0, 0, 1],
+        [0, -1, 0],
+        [0, -1, 0],
+        [0, -1, 0],
+        [0, -1, 0],
+        [0, -1, 0],
         [0, -1, 0],
     ],
     dtype=np.float64,
@@ -81,8 +136,26 @@ RAW_OFFSETS = np.array(
 BONE_LENGTHS = np.array(
     [
         0.0,
-        0.103074, 0.109883, 0.131568, 0.393623, 0.390188, 0.14319, 0.432433, 0.425643, 0.057365, 0.143382,
-        0.149419, 0.21936, 0.137487, 0.143383, 0.103039, 0.131614, 0.122984, 0.25684, 0.263092, 0.266012,
+        0.103074,
+        0.109883,
+        0.131568,
+        0.393623,
+        0.390188,
+        0.14319,
+        0.432433,
+        0.425643,
+        0.057365,
+        0.143382,
+        0.149419,
+        0.21936,
+        0.137487,
+        0.143383,
+        0.103039,
+        0.131614,
+        0.122984,
+        0.25684,
+        0.263092,
+        0.266012,
         0.269876,
     ],
     dtype=np.float64,
@@ -111,7 +184,17 @@ FACE_JOINTS = (RIGHT_HIP, LEFT_HIP, RIGHT_SHOULDER, LEFT_SHOULDER)  # define the
 LEG_SCALE_JOINTS = (RIGHT_KNEE, RIGHT_ANKLE)  # thigh + shin lengths set the retargeting scale
 
 # Named joint groups (body parts).
-LOWER_BODY = (PELVIS, LEFT_HIP, RIGHT_HIP, LEFT_KNEE, RIGHT_KNEE, LEFT_ANKLE, RIGHT_ANKLE, LEFT_FOOT, RIGHT_FOOT)
+LOWER_BODY = (
+    PELVIS,
+    LEFT_HIP,
+    RIGHT_HIP,
+    LEFT_KNEE,
+    RIGHT_KNEE,
+    LEFT_ANKLE,
+    RIGHT_ANKLE,
+    LEFT_FOOT,
+    RIGHT_FOOT,
+)
 UPPER_BODY = tuple(j for j in range(NUM_JOINTS) if j not in LOWER_BODY)
 LEFT_ARM = (LEFT_COLLAR, LEFT_SHOULDER, LEFT_ELBOW, LEFT_WRIST)
 RIGHT_ARM = (RIGHT_COLLAR, RIGHT_SHOULDER, RIGHT_ELBOW, RIGHT_WRIST)

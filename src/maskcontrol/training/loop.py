@@ -31,9 +31,9 @@ import torch.distributed as dist
 from torch import Tensor, nn
 from torch.utils.data import Dataset, default_collate
 
+from maskcontrol.errors import InputError
 from maskcontrol.models.checkpoint import load_training_state, save_component, save_training_state
 from maskcontrol.models.config import Config
-from maskcontrol.errors import InputError
 
 logger = logging.getLogger(__name__)
 
@@ -187,14 +187,16 @@ def fit(
         )
     per_rank = config.batch_size // env.world_size
     if per_rank < 1 or config.batch_size % env.world_size:
-        raise InputError(f"batch size {config.batch_size} must be a multiple of the {env.world_size} processes")
+        raise InputError(
+            f"batch size {config.batch_size} must be a multiple of the {env.world_size} processes"
+        )
     batches_per_epoch = len(task.dataset) // config.batch_size
     if batches_per_epoch < 1:
-        raise InputError(f"the dataset has {len(task.dataset)} samples, fewer than one batch of {config.batch_size}")
+        raise InputError(
+            f"the dataset has {len(task.dataset)} samples, fewer than one batch of {config.batch_size}"
+        )
     use_bf16 = config.precision == "bf16" or (config.precision == "auto" and env.device.type == "cuda")
-    autocast = (
-        torch.autocast(env.device.type, dtype=torch.bfloat16) if use_bf16 else contextlib.nullcontext()
-    )
+    autocast = torch.autocast(env.device.type, dtype=torch.bfloat16) if use_bf16 else contextlib.nullcontext()
 
     metrics: dict[str, float] = {}
     started = time.perf_counter()
@@ -287,4 +289,7 @@ def _save(task, module, optimizer, scheduler, out_dir, step, epoch, batch_in_epo
 
 
 def _format(metrics: dict[str, float]) -> str:
-    return " ".join(f"{k}={v:.4g}" if isinstance(v, float) and math.isfinite(v) else f"{k}={v}" for k, v in metrics.items())
+    return " ".join(
+        f"{k}={v:.4g}" if isinstance(v, float) and math.isfinite(v) else f"{k}={v}"
+        for k, v in metrics.items()
+    )

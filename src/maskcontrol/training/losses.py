@@ -67,8 +67,9 @@ def prepare_masked_inputs(
     valid = valid_mask(lengths, ids.shape[1])
     targets = torch.where(valid, ids, model.pad_id)
     is_masked = random_mask(lengths, ids.shape[1], generator=generator)
-    corrupted = bert_corrupt(targets, is_masked, num_codes=model.num_codes, mask_id=model.mask_id,
-                             generator=generator)
+    corrupted = bert_corrupt(
+        targets, is_masked, num_codes=model.num_codes, mask_id=model.mask_id, generator=generator
+    )
     return MaskedInputs(input_ids=corrupted, targets=targets, is_masked=is_masked, valid=valid)
 
 
@@ -118,7 +119,9 @@ def masked_transformer_loss(
     model itself, or the model wrapped for data parallelism)."""
     inputs = prepare_masked_inputs(model, ids, lengths, generator=generator)
     logits = (network or model)(inputs.input_ids, cond, lengths)  # (B, N, K)
-    return masked_lm_loss(logits, inputs.targets, is_masked=inputs.is_masked, valid=inputs.valid, loss_on=loss_on)
+    return masked_lm_loss(
+        logits, inputs.targets, is_masked=inputs.is_masked, valid=inputs.valid, loss_on=loss_on
+    )
 
 
 def q_schedule(

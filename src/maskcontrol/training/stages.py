@@ -15,7 +15,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.utils.data import default_collate
 
-from maskcontrol.motion import skeleton as sk
+from maskcontrol.data.control_masks import sample_training_mask
+from maskcontrol.data.dataset import MotionWindowDataset, TextMotionDataset, load_normalizer
+from maskcontrol.errors import InputError
 from maskcontrol.models.checkpoint import (
     NORMALIZER_FILE,
     load_component,
@@ -25,13 +27,11 @@ from maskcontrol.models.checkpoint import (
 )
 from maskcontrol.models.config import ResidualTransformerConfig, TokenizerConfig, TransformerConfig, preset
 from maskcontrol.models.control_branch import ControlBranch, ControlConfig, control_input
-from maskcontrol.data.control_masks import sample_training_mask
-from maskcontrol.data.dataset import MotionWindowDataset, TextMotionDataset, load_normalizer
-from maskcontrol.errors import InputError
-from maskcontrol.motion.features import Normalizer, features_to_joints
 from maskcontrol.models.text_encoders import CachedTextEncoder, load_text_encoder
 from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
+from maskcontrol.motion import skeleton as sk
+from maskcontrol.motion.features import Normalizer, features_to_joints
 from maskcontrol.padding import valid_mask
 from maskcontrol.training.losses import (
     masked_lm_loss,
@@ -65,11 +65,19 @@ class _TextStage:
         self.normalizer = load_model_normalizer(self.model_dir)
         info = read_pipeline_info(self.model_dir)
         self.tokenizer = _frozen(load_component(MotionTokenizer, self.model_dir / "tokenizer"))
-        self.dataset = TextMotionDataset(data_dir, "train", normalizer=self.normalizer, with_joints=with_joints)
-        self.val_dataset = TextMotionDataset(data_dir, "val", normalizer=self.normalizer, with_joints=with_joints)
+        self.dataset = TextMotionDataset(
+            data_dir, "train", normalizer=self.normalizer, with_joints=with_joints
+        )
+        self.val_dataset = TextMotionDataset(
+            data_dir, "val", normalizer=self.normalizer, with_joints=with_joints
+        )
         self.text = CachedTextEncoder(load_text_encoder(info.get("text_encoder", "minilm")))
         # Encoding every caption takes minutes on a CPU: keep the vectors beside the training state.
-        cache = self.model_dir / "training_state" / f"text_cache_{info.get('text_encoder', 'minilm').split(':')[0]}.pt"
+        cache = (
+            self.model_dir
+            / "training_state"
+            / f"text_cache_{info.get('text_encoder', 'minilm').split(':')[0]}.pt"
+        )
         if cache.is_file():
             self.text.load(cache)
         before = len(self.text)
@@ -96,8 +104,15 @@ class _TextStage:
 class TokenizerStage:
     """Residual VQ-VAE on 64-frame windows; validation: MPJPE (mm) of reconstructed val motions."""
 
-    def __init__(self, data_dir: Path, model_dir: Path, config: TokenizerConfig, *, text_encoder: str = "minilm",
-                 window: int = 64):
+    def __init__(
+        self,
+        data_dir: Path,
+        model_dir: Path,
+        config: TokenizerConfig,
+        *,
+        text_encoder: str = "minilm",
+        window: int = 64,
+    ):
         self.model_dir = Path(model_dir)
         norm_path = self.model_dir / NORMALIZER_FILE
         if norm_path.is_file():
@@ -153,17 +168,23 @@ class _TokenModelStage(_TextStage):
     def validate(self) -> dict[str, float]:
         generator = torch.Generator().manual_seed(0)
         losses = [self._loss(self.module, b, generator) for b in _validation_items(self.val_dataset, 32)]
-        return {"val_ce": sum(x.loss.item() for x in losses) / len(losses),
-                "val_acc": sum(x.accuracy.item() for x in losses) / len(losses)}
+        return {
+            "val_ce": sum(x.loss.item() for x in losses) / len(losses),
+            "val_acc": sum(x.accuracy.item() for x in losses) / len(losses),
+        }
 
 
 class TransformerStage(_TokenModelStage):
     """Base-layer masked transformer; validation: masked-token cross-entropy and accuracy."""
 
-    def __init__(self, data_dir: Path, model_dir: Path, config: TransformerConfig, *, loss_on: str = "masked"):
+    def __init__(
+        self, data_dir: Path, model_dir: Path, config: TransformerConfig, *, loss_on: str = "masked"
+    ):
         super().__init__(data_dir, model_dir)
         if config.num_codes != self.tokenizer.num_codes:
-            raise InputError(f"transformer num_codes {config.num_codes} != tokenizer's {self.tokenizer.num_codes}")
+            raise InputError(
+                f"transformer num_codes {config.num_codes} != tokenizer's {self.tokenizer.num_codes}"
+            )
         self.config = config
         self.module = MaskedTransformer(config)
         self.loss_on = loss_on
@@ -172,9 +193,15 @@ class TransformerStage(_TokenModelStage):
         device = next(self.module.parameters()).device
         features, lengths = batch["features"].to(device), batch["length"].to(device)
         codes, tokens = self.codes(features, lengths)
-        return masked_transformer_loss(self.module, codes[..., 0], self.cond(batch["caption"], device), tokens,
-                                       loss_on=self.loss_on, generator=generator, network=module)
-
+        return masked_transformer_loss(
+            self.module,
+            codes[..., 0],
+            self.cond(batch["caption"], device),
+            tokens,
+            loss_on=self.loss_on,
+            generator=generator,
+            network=module,
+        )
 
 
 class ResidualStage(_TokenModelStage):
@@ -193,9 +220,14 @@ class ResidualStage(_TokenModelStage):
         device = next(self.module.parameters()).device
         features, lengths = batch["features"].to(device), batch["length"].to(device)
         codes, tokens = self.codes(features, lengths)
-        return residual_transformer_loss(self.module, codes, self.cond(batch["caption"], device), tokens,
-                                         generator=generator, network=module)
-
+        return residual_transformer_loss(
+            self.module,
+            codes,
+            self.cond(batch["caption"], device),
+            tokens,
+            generator=generator,
+            network=module,
+        )
 
 
 # ----------------------------------------------------------------------------------------------- control
@@ -229,9 +261,13 @@ class ControlStage(_TextStage):
         return self.module.parameters()
 
     def _decode(self, latent: Tensor, lengths: Tensor) -> Tensor:
-        return features_to_joints(self.normalizer.denormalize(self.tokenizer.decode_embedding(latent)), lengths)
+        return features_to_joints(
+            self.normalizer.denormalize(self.tokenizer.decode_embedding(latent)), lengths
+        )
 
-    def _losses(self, module: nn.Module, batch: dict, generator: torch.Generator) -> tuple[Tensor, Tensor, Tensor]:
+    def _losses(
+        self, module: nn.Module, batch: dict, generator: torch.Generator
+    ) -> tuple[Tensor, Tensor, Tensor]:
         device = next(self.module.parameters()).device
         features, lengths = batch["features"].to(device), batch["length"].to(device)
         targets = batch["joints"].to(device)  # (B, T, 22, 3)
@@ -243,10 +279,13 @@ class ControlStage(_TextStage):
             # The motion of the current (corrupted) tokens; [MASK] decodes as the codebook mean.
             known = inputs.input_ids.clamp(max=codebook.shape[0] - 1)
             current = codebook[known]
-            current = torch.where((inputs.input_ids == self.transformer.mask_id)[..., None], codebook.mean(0), current)
+            current = torch.where(
+                (inputs.input_ids == self.transformer.mask_id)[..., None], codebook.mean(0), current
+            )
             current = self._decode(current.masked_fill(pad[..., None], 0.0), lengths)
-        mask = sample_training_mask(lengths.tolist(), targets.shape[1], mode=self.mode, joints=self.config.joints,
-                                    generator=generator).to(device)
+        mask = sample_training_mask(
+            lengths.tolist(), targets.shape[1], mode=self.mode, joints=self.config.joints, generator=generator
+        ).to(device)
         signal = control_input(targets, mask, current, self.config.joints)
         cond = self.cond(batch["caption"], device)
         offsets = module(self.transformer, inputs.input_ids, cond, tokens, signal)
@@ -259,14 +298,19 @@ class ControlStage(_TextStage):
 
     def training_step(self, module: nn.Module, batch: dict, generator: torch.Generator):
         ce, l1, acc = self._losses(module, batch, generator)
-        return self.logits_weight * ce + self.motion_weight * l1, {"ce": float(ce), "l1_m": float(l1),
-                                                                    "acc": float(acc)}
+        return self.logits_weight * ce + self.motion_weight * l1, {
+            "ce": float(ce),
+            "l1_m": float(l1),
+            "acc": float(acc),
+        }
 
     def validate(self) -> dict[str, float]:
         generator = torch.Generator().manual_seed(0)
         results = [self._losses(self.module, b, generator) for b in _validation_items(self.val_dataset, 32)]
-        return {"val_l1_m": sum(float(r[1]) for r in results) / len(results),
-                "val_ce": sum(float(r[0]) for r in results) / len(results)}
+        return {
+            "val_l1_m": sum(float(r[1]) for r in results) / len(results),
+            "val_ce": sum(float(r[0]) for r in results) / len(results),
+        }
 
 
 # ----------------------------------------------------------------------------------------------- entry point
@@ -322,12 +366,22 @@ def build_stage(
     # The transformers must match the tokenizer actually trained (its codes and layers).
     shared = {"num_codes": tokenizer_config.num_codes, "code_dim": tokenizer_config.code_dim}
     if stage == "transformer":
-        return TransformerStage(data_dir, model_dir, dataclasses.replace(config.transformer, **shared), loss_on=loss_on)
+        return TransformerStage(
+            data_dir, model_dir, dataclasses.replace(config.transformer, **shared), loss_on=loss_on
+        )
     if stage == "residual":
-        residual = dataclasses.replace(config.residual, **shared, num_quantizers=tokenizer_config.num_quantizers)
+        residual = dataclasses.replace(
+            config.residual, **shared, num_quantizers=tokenizer_config.num_quantizers
+        )
         return ResidualStage(data_dir, model_dir, residual)
     if stage == "control":
         transformer = load_component(MaskedTransformer, model_dir / "transformer").config
-        return ControlStage(data_dir, model_dir, ControlConfig(transformer=transformer, joints=control_joints),
-                            mode=control_mode, logits_weight=logits_weight, motion_weight=motion_weight)
+        return ControlStage(
+            data_dir,
+            model_dir,
+            ControlConfig(transformer=transformer, joints=control_joints),
+            mode=control_mode,
+            logits_weight=logits_weight,
+            motion_weight=motion_weight,
+        )
     raise InputError(f"unknown stage {stage!r} (the evaluator's stage is maskcontrol.eval's)")

@@ -40,8 +40,11 @@ def objective_values(objective: Objective, joints: np.ndarray) -> dict:
         report: dict = {"total": round(float(objective(batch, lengths)[0]), 6)}
         if isinstance(objective, WeightedSum):
             report["terms"] = [
-                {"type": getattr(term, "type_name", type(term).__name__), "weight": weight,
-                 "value": round(float(term(batch, lengths)[0]), 6)}
+                {
+                    "type": getattr(term, "type_name", type(term).__name__),
+                    "weight": weight,
+                    "value": round(float(term(batch, lengths)[0]), 6),
+                }
                 for weight, term in objective.terms
             ]
     return report
