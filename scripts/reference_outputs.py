@@ -1,8 +1,8 @@
 """Save, or compare against, the joints of a fixed set of generations with the bundled model.
 
-Used to show that a change that should not change behaviour (a refactor) does not: run it once before the change
-(`save OUT.npz`), once after (`compare OUT.npz`). The generations go through the command line only, so the script
-runs unchanged on both sides of a module move.
+Used to show that a change that should not change behaviour (a refactor) does not: run it once before the
+change (`save OUT.npz`), once after (`compare OUT.npz`). The generations go through the command line only, so
+the script runs unchanged on both sides of a module move.
 
     python scripts/reference_outputs.py save /tmp/before.npz
     python scripts/reference_outputs.py compare /tmp/before.npz     # exit 1 if any joint moved > --tolerance

@@ -1,11 +1,12 @@
 """The bad-input corpus (tests/bad_inputs/cases.json): every malformed or hostile input gives one clear line.
 
-For each case the CLI (`maskcontrol.apps.cli.main`, in-process) must exit with code 2, print exactly one line on
-stderr starting with "error:" (no traceback) that contains the case's expected text, print nothing on stdout,
-and leave no file behind: the --out folder does not exist or stays empty, and no temporary file appears under
-the test's folders, the corpus or the model folder. Cases with an `api` entry also call that library function,
-which must raise `InputError` with a one-line message. A few cases run in a real subprocess to prove the exit
-code and the clean stderr end to end. Large inputs (a 50 MB JSON, 100k nested lists) are written at test time.
+For each case the CLI (`maskcontrol.apps.cli.main`, in-process) must exit with code 2, print exactly one line
+on stderr starting with "error:" (no traceback) that contains the case's expected text, print nothing on
+stdout, and leave no file behind: the --out folder does not exist or stays empty, and no temporary file
+appears under the test's folders, the corpus or the model folder. Cases with an `api` entry also call that
+library function, which must raise `InputError` with a one-line message. A few cases run in a real subprocess
+to prove the exit code and the clean stderr end to end. Large inputs (a 50 MB JSON, 100k nested lists) are
+written at test time.
 """
 
 from __future__ import annotations

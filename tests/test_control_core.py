@@ -117,5 +117,8 @@ def test_controlled_generation_reaches_targets(tiny_pipeline, use_branch):
         schedule="paper",
         use_control_branch=use_branch,
     )
-    error = lambda out: np.linalg.norm(out.joints[0, :, sk.PELVIS] - dense[:, sk.PELVIS], axis=-1).mean()
+
+    def error(out):
+        return np.linalg.norm(out.joints[0, :, sk.PELVIS] - dense[:, sk.PELVIS], axis=-1).mean()
+
     assert error(guided) < 0.1 and error(guided) < 0.3 * error(free)

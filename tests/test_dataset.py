@@ -73,8 +73,8 @@ def test_items_crop_to_unit_multiples_and_normalise(layout, real_features):
             assert starts and np.allclose(source[starts[0] : starts[0] + length], raw, atol=1e-4)
             assert np.allclose(item["joints"][:length], features_to_joints(raw).numpy(), atol=1e-4)
     # 199 frames -> 196 or (with probability 1/3) 192; the 60-frame segment -> 60 or 56.
-    assert {l for n, l in lengths if n == "000001"} == {192, 196}
-    assert {l for n, l in lengths if n != "000001"} == {56, 60}
+    assert {crop_length for n, crop_length in lengths if n == "000001"} == {192, 196}
+    assert {crop_length for n, crop_length in lengths if n != "000001"} == {56, 60}
     assert {"a person walks", "someone walks forward", "the person turns"} <= captions
 
 

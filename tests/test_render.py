@@ -1,4 +1,5 @@
-"""Tests of maskcontrol.motion.render: files that read back, pictures that show the right thing in the right place."""
+"""Tests of maskcontrol.motion.render: files that read back, pictures that show the right thing in the
+right place."""
 
 from __future__ import annotations
 
@@ -65,7 +66,7 @@ def read_frames(path: Path) -> np.ndarray:
     return np.asarray(iio.imread(path, index=None))[..., :3]
 
 
-# ----------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Files
 
 
@@ -103,7 +104,7 @@ def test_mp4_frames_of_a_still_body_are_near_identical(tmp_path: Path) -> None:
     assert np.abs(frames - frames[:1]).mean() < 1.0
 
 
-# ----------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # What the pictures show
 
 
@@ -249,7 +250,7 @@ def test_torch_tensors_with_grad_are_accepted(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tensor.gif", "tensor.png"]
 
 
-# ----------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # Bad input and failures
 
 
@@ -324,7 +325,7 @@ def test_a_failure_while_rendering_leaves_no_partial_file_and_keeps_an_old_one(
     assert path.read_bytes() == b"the previous clip"
 
 
-# ----------------------------------------------------------------------------------------------------------------
+# ------------------------------------------------------------------------------------------------------------
 # The top view
 
 

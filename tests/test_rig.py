@@ -111,7 +111,8 @@ def test_user_skeleton_from_bvh(tmp_path, real_joints):
     ("content", "message"),
     [
         (
-            "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n}\nMOTION\nFrames: 0\n"
+            "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n}\n"
+            "MOTION\nFrames: 0\n"
             "Frame Time: 0.05\n",
             "no joint found",
         ),
@@ -154,7 +155,8 @@ def test_bad_skeleton_files_get_one_line_errors(tmp_path, tiny_model_dir, conten
 
 
 def test_rig_solve_meets_targets_plants_feet_and_keeps_the_floor(real_joints):
-    """A motion whose feet slide and sink: the solve keeps it rigid, on its targets, planted and above the floor."""
+    """A motion whose feet slide and sink: the solve keeps it rigid, on its targets, planted and
+    above the floor."""
     rig = canonical_rig()
     frames = 80
     motion = torch.as_tensor(real_joints[:frames], dtype=torch.float32).clone()

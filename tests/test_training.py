@@ -1,5 +1,6 @@
 """The training loop (`training.fit`) on `tiny` stages: learning, checkpoints, exact resume (in process and
-after `kill -9` of the CLI), and data parallelism with `torchrun` (2 processes, gloo) ending with identical ranks.
+after `kill -9` of the CLI), and data parallelism with `torchrun` (2 processes, gloo) ending with
+identical ranks.
 
 The data set is a small HumanML3D-layout folder cut from the real clip examples/000612.npy.
 """

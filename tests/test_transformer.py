@@ -357,8 +357,9 @@ def test_generation_restores_every_submodules_mode():
 
 
 def test_a_network_that_copies_its_input_gets_no_credit():
-    """The training loss feeds corrupted ids and scores the true ones: a network that echoes its input (the bug
-    of feeding unmasked ids, which lets a model learn to copy) scores badly, one that knows the ids scores ~0."""
+    """The training loss feeds corrupted ids and scores the true ones: a network that echoes its input (the
+    bug of feeding unmasked ids, which lets a model learn to copy) scores badly, one that knows the ids
+    scores ~0."""
     model = base_model()
     codes, cond, _ = batch(b=4, n=12, seed=5)
     lengths = torch.tensor([12, 7, 10, 12])

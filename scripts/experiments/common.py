@@ -1,5 +1,5 @@
-"""Shared set-up of the experiment scripts: the bench's samples, prompts and masks, a decoder-call counter, and
-one loop that runs a schedule over a case and prints errors, decoder passes and time.
+"""Shared set-up of the experiment scripts: the bench's samples, prompts and masks, a decoder-call counter,
+and one loop that runs a schedule over a case and prints errors, decoder passes and time.
 
 Every script takes THREADS CASE DATA_DIR VARIANTS (comma-separated names of its own variants). A variant is a
 named schedule with `+field=value` changes, the field a path into the schedule (`latent.iterations=70`,
@@ -61,7 +61,8 @@ class Experiment:
         self.real_optimize_latent = generation.optimize_latent
 
     def run(self, name: str, schedule, optimize_latent=None, extra=lambda: "") -> None:
-        """Generate every sample at batch 1 with `schedule` (and a replacement of the final-latent optimiser)."""
+        """Generate every sample at batch 1 with `schedule` (and a replacement of the final-latent
+        optimiser)."""
         generation.optimize_latent = optimize_latent or self.real_optimize_latent
         items = B._batches(self.samples, self.cond, self.masks[self.case], 1, 1, 0, torch.device("cpu"))
         outs, per, start = [], [], time.perf_counter()

@@ -1,14 +1,16 @@
 """The one exception type for bad user input, and the one way to put a message on one line.
 
-Library code raises `InputError` (a `ValueError`) with a one-line message that says what is wrong and how to fix
-it; the CLI, the web app and the server turn it into that line (CLI: stderr and exit code 2), with no traceback.
+Library code raises `InputError` (a `ValueError`) with a one-line message that says what is wrong and how to
+fix it; the CLI, the web app and the server turn it into that line (CLI: stderr and exit code 2), with no
+traceback.
 """
 
 MAX_QUOTED_CHARS = 200  # an error text quoted from elsewhere (an exception, a user's value) is cut to this
 
 
 def one_line(text: object, limit: int | None = None) -> str:
-    """`text` with every run of whitespace (line breaks included) folded into one space, cut to `limit` chars."""
+    """`text` with every run of whitespace (line breaks included) folded into one space, cut to
+    `limit` chars."""
     folded = " ".join(str(text).split())
     return folded if limit is None else folded[:limit]
 

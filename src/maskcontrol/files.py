@@ -1,13 +1,14 @@
 """Safe file access shared by every module: atomic writes, bounded JSON reading, checked .npy reading.
 
 Writes: a file is first written under a unique temporary name in its own folder, then renamed onto its final
-name, so a reader (or a crash) never sees half a file, and several processes writing the same path at once (the
-ranks of a multi-process training run) never trip over each other's temporary files: the last rename wins. The
-file gets the permissions of any new file of the user (0666 less the umask), not the 0600 of a temporary file.
+name, so a reader (or a crash) never sees half a file, and several processes writing the same path at once
+(the ranks of a multi-process training run) never trip over each other's temporary files: the last rename
+wins. The file gets the permissions of any new file of the user (0666 less the umask), not the 0600 of a
+temporary file.
 
-Reads: user files are size-checked before they are parsed, JSON errors of every kind (syntax, encoding, nesting,
-huge integers) become one `InputError` line, and a .npy header is checked against the file size before NumPy
-allocates the array it declares; pickled arrays are never loaded.
+Reads: user files are size-checked before they are parsed, JSON errors of every kind (syntax, encoding,
+nesting, huge integers) become one `InputError` line, and a .npy header is checked against the file size
+before NumPy allocates the array it declares; pickled arrays are never loaded.
 """
 
 from __future__ import annotations

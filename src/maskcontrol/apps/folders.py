@@ -1,12 +1,13 @@
-"""Output folders of the command line and the web app, and the generate / timeline / edit commands that validate
-everything, generate and write them.
+"""Output folders of the command line and the web app, and the generate / timeline / edit commands that
+validate everything, generate and write them.
 
 A folder holds one motion, every file the same motion:
-  joints.npy    (T, 22, 3) metres, Y up: forward kinematics of motion.bvh (the rig's motion when it was solved)
+  joints.npy    (T, 22, 3) metres, Y up: forward kinematics of motion.bvh (the rig's motion when it was
+                solved)
   features.npy  the HumanML3D features of those joints (dataset placement: start at the origin facing +Z)
   motion.bvh    the rig, one rotation per joint (or an IK fit of the joints without the rig solve)
-  motion.npz    fps, joint names, parents, rest offsets, root translation, local rotations (quaternions), global
-                positions, foot contacts, the prompt and the targets (with the rig solve)
+  motion.npz    fps, joint names, parents, rest offsets, root translation, local rotations (quaternions),
+                global positions, foot contacts, the prompt and the targets (with the rig solve)
   motion.mp4, top_view.png, report.json (settings, timings, control errors of the files and before the rig
                 solve, targets the rig could not meet, objective values before and after optimisation)
 """
@@ -63,7 +64,8 @@ class BvhOptions:
 
 
 def control_report(joints: np.ndarray, signal: ControlSignal | None) -> dict:
-    """Per-joint errors of a motion (T, 22, 3) against its control targets: mean/max (cm), share over 50/20 cm."""
+    """Per-joint errors of a motion (T, 22, 3) against its control targets: mean/max (cm), share over
+    50/20 cm."""
     if signal is None or signal.num_targets == 0:
         return {}
     length = min(len(joints), signal.length)

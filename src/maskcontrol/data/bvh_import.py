@@ -2,8 +2,8 @@
 
 The captions file has one `name<TAB>caption` line per caption (several lines per clip allowed); `name` is the
 BVH file's stem. Clips are converted to 20 fps joints, then to features by the HumanML3D process; tokens get a
-simple `word/POS` tagging (the lexicon tagger of the synthesizer where it knows the word, OTHER elsewhere, which
-the evaluator maps like GloVe's unknown words).
+simple `word/POS` tagging (the lexicon tagger of the synthesizer where it knows the word, OTHER elsewhere,
+which the evaluator maps like GloVe's unknown words).
 """
 
 from __future__ import annotations
@@ -76,7 +76,8 @@ def simple_tokens(caption: str) -> str:
 
 
 def import_bvh_dataset(bvh_dir: Path, captions_file: Path, out_dir: Path, *, seed: int = 0) -> int:
-    """Write every captioned BVH clip of `bvh_dir` into a HumanML3D-layout `out_dir`; returns the clip count."""
+    """Write every captioned BVH clip of `bvh_dir` into a HumanML3D-layout `out_dir`;
+    returns the clip count."""
     if not bvh_dir.is_dir():
         raise InputError(f"BVH folder not found: {bvh_dir}")
     captions = read_captions(captions_file)

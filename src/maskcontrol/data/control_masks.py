@@ -1,5 +1,5 @@
-"""Random control masks: which (frame, joint) pairs are controlled, for training the control branch and for the
-evaluation protocols. Targets always come from ground-truth joints; these functions only choose where.
+"""Random control masks: which (frame, joint) pairs are controlled, for training the control branch and for
+the evaluation protocols. Targets always come from ground-truth joints; these functions only choose where.
 
 Training modes (as in the authors' code, extended to any joint pool):
   trajectory  pelvis only, K ~ round(U(0,1) * T) frames (at least 1)

@@ -12,16 +12,16 @@ model, the same prompts, the same control targets and the same random seeds:
                 and the share of the time spent in the transformers, the motion decoder and the kinematics
                 (`features_to_joints`), forward and backward; plus uncontrolled generation speed.
 
-Targets come from the ground-truth joints of the data's test split (the first `length` frames of clips at least
-that long), or, without a data folder, from procedurally synthesized clips (`maskcontrol.data.synth`). A model folder
-is loaded as trained; a preset name builds a randomly initialised model of that size, which is only good for
-timing (its control errors are meaningless).
+Targets come from the ground-truth joints of the data's test split (the first `length` frames of clips at
+least that long), or, without a data folder, from procedurally synthesized clips (`maskcontrol.data.synth`). A
+model folder is loaded as trained; a preset name builds a randomly initialised model of that size, which is
+only good for timing (its control errors are meaningless).
 
 Timing: wall clock of `generate_motion` (text vectors are encoded once beforehand; the text encoder's time per
-prompt is reported on its own). The component split wraps the modules' forward calls with timers, and marks the
-backward pass of the decoder and of the kinematics with identity autograd nodes whose backward records the time
-(autograd runs a chain graph in order on the CPU, so the time between the marks at a component's output and
-input is its backward).
+prompt is reported on its own). The component split wraps the modules' forward calls with timers, and marks
+the backward pass of the decoder and of the kinematics with identity autograd nodes whose backward records the
+time (autograd runs a chain graph in order on the CPU, so the time between the marks at a component's output
+and input is its backward).
 
 Memory: before each measured run the C heap is trimmed (`malloc_trim`) and the kernel's peak-RSS counter is
 reset (`/proc/self/clear_refs` = 5, Linux >= 4.0); the reported value is the peak RSS during the run minus the
@@ -432,7 +432,8 @@ def _reset_peak() -> bool:
 
 @contextmanager
 def peak_memory(device: torch.device) -> Iterator[dict]:
-    """Yields a dict that holds, after the block, `peak_mb` (growth of the peak over the start) and `method`."""
+    """Yields a dict that holds, after the block, `peak_mb` (growth of the peak over the start) and
+    `method`."""
     out: dict = {}
     if device.type == "cuda":
         torch.cuda.synchronize()
@@ -878,7 +879,8 @@ def _seconds(run: dict | None) -> str:
 
 
 def format_markdown(result: dict) -> str:
-    """The result as Markdown: a header, one table row per (case, schedule), the uncontrolled row, a summary."""
+    """The result as Markdown: a header, one table row per (case, schedule), the uncontrolled row,
+    a summary."""
     batches = [f"batch_{b}" for b in result["settings"]["batch_sizes"]]
     model, machine = result["model"], result["machine"]
     weights = " — random weights, errors meaningless" if model.get("random_weights") else ""

@@ -1,4 +1,5 @@
-"""Spatial control signals: (frame, joint, xyz) targets in the HumanML3D world frame, their files and validation.
+"""Spatial control signals: (frame, joint, xyz) targets in the HumanML3D world frame, their
+files and validation.
 
 World frame: metres, Y up, floor at y = 0; the motion starts with the pelvis above the origin facing +Z.
 
@@ -23,8 +24,8 @@ from maskcontrol.files import load_npy, read_json
 from maskcontrol.motion import skeleton as sk
 
 MAX_SPEC_BYTES = 20 * 1024 * 1024  # refuse larger control files
-# Targets a person of the canonical size cannot reach (scaled with the rig): higher than a raised hand, below the
-# floor, faster than a sprinting pelvis (the 100 m record peaks near 12.4 m/s) or a striking hand or foot.
+# Targets a person of the canonical size cannot reach (scaled with the rig): higher than a raised hand, below
+# the floor, faster than a sprinting pelvis (the 100 m record peaks near 12.4 m/s) or a striking hand or foot.
 MAX_TARGET_HEIGHT = 3.0  # metres
 MAX_DEPTH_BELOW_FLOOR = 0.05  # metres
 MAX_PELVIS_SPEED = 12.0  # m/s between two targets of the pelvis
@@ -91,7 +92,8 @@ class ControlSignal:
 
     @classmethod
     def from_dense(cls, dense: np.ndarray, weights: np.ndarray | None = None) -> ControlSignal:
-        """From targets (T, 22, 3) with NaN where free (a joint is controlled when all 3 values are finite)."""
+        """From targets (T, 22, 3) with NaN where free (a joint is controlled when all 3 values are
+        finite)."""
         dense = np.asarray(dense, dtype=np.float64)
         if dense.ndim != 3 or dense.shape[1:] != (sk.NUM_JOINTS, 3):
             raise InputError(f"control array must have shape (T, 22, 3), got {dense.shape}")
@@ -344,8 +346,9 @@ def check_reachable(signal: ControlSignal, rig) -> None:
         if apart[a, b] > 0:
             distance = float(np.linalg.norm(points[a] - points[b]))
             raise InputError(
-                f"control targets of {sk.JOINT_NAMES[ids[a]]} and {sk.JOINT_NAMES[ids[b]]} at frame {frame} are "
-                f"{distance:.3g} m apart; the skeleton reaches at most {reach[ids[a], ids[b]]:.3g} m between them"
+                f"control targets of {sk.JOINT_NAMES[ids[a]]} and {sk.JOINT_NAMES[ids[b]]} "
+                f"at frame {frame} are {distance:.3g} m apart; the skeleton reaches at most "
+                f"{reach[ids[a], ids[b]]:.3g} m between them"
             )
     for joint in np.unique(joints):
         controlled = np.flatnonzero(signal.mask[:, joint])
@@ -358,6 +361,6 @@ def check_reachable(signal: ControlSignal, rig) -> None:
         if speeds[fastest] > limit:
             raise InputError(
                 f"control targets of {sk.JOINT_NAMES[joint]} move {steps[fastest]:.3g} m from frame "
-                f"{controlled[fastest]} to {controlled[fastest + 1]}, {speeds[fastest]:.3g} m/s (people reach "
-                f"about {limit:.3g} m/s); space the targets out in time"
+                f"{controlled[fastest]} to {controlled[fastest + 1]}, {speeds[fastest]:.3g} m/s "
+                f"(people reach about {limit:.3g} m/s); space the targets out in time"
             )

@@ -1,16 +1,17 @@
-"""Controlled motion generation: the one generation path of the library (text only, joint control, objectives).
+"""Controlled motion generation: the one generation path of the library (text only,
+joint control, objectives).
 
 `generate_motion`, top to bottom:
   1. the base layer by confidence-based unmasking (`unmasking.unmask_base_layer`), through the control branch
-     (the Logits Regularizer) when there are joint targets, with a per-step hook (`StepSteering`) that runs the
-     per-step Logits Optimization and returns the control encoding of the next step;
+     (the Logits Regularizer) when there are joint targets, with a per-step hook (`StepSteering`) that runs
+     the per-step Logits Optimization and returns the control encoding of the next step;
   2. the residual layers (`unmasking.predict_residual_layers`);
   3. the optimisation of the final continuous latent, from the feature-space warm start when the schedule asks
      (`warm_start.py`);
   4. decoding to features and joints;
   5. the rig solve (`rig_solve.py`), when a rig is given: a rigid skeleton fitted to the decoded joints under
-     the targets, the objective, foot contacts and the floor. The motion is generated at the canonical size and
-     scaled to the rig's (targets and objective are the rig's, in metres).
+     the targets, the objective, foot contacts and the floor. The motion is generated at the canonical size
+     and scaled to the rig's (targets and objective are the rig's, in metres).
 """
 
 from __future__ import annotations
@@ -106,9 +107,9 @@ def guidance_loss(
 
 @dataclass
 class StepSteering:
-    """The per-step hook of the unmasking loop (`unmasking.StepHook`): Logits Optimization of the step's logits
-    (when the schedule asks), then the control encoding of the next step from the motion of the (optimised)
-    logits (the Logits Regularizer reads the residual to the current motion)."""
+    """The per-step hook of the unmasking loop (`unmasking.StepHook`): Logits Optimization of the step's
+    logits (when the schedule asks), then the control encoding of the next step from the motion of the
+    (optimised) logits (the Logits Regularizer reads the residual to the current motion)."""
 
     models: MotionModels
     schedule: OptimizationSchedule
@@ -147,7 +148,8 @@ class StepSteering:
 
 
 def control_encoding(branch: ControlBranch, control: ControlTensors, current: Tensor) -> Tensor:
-    """The control branch's encoding (B, N, D) of the targets against the current motion's joints (B, T, 22, 3)."""
+    """The control branch's encoding (B, N, D) of the targets against the current motion's
+    joints (B, T, 22, 3)."""
     return branch.encode(control_input(control.targets, control.mask, current, branch.config.joints))
 
 

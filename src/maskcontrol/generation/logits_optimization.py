@@ -2,10 +2,10 @@
 
 DES turns logits (B, N, K) over the base codebook into an expected code embedding
     e = softmax((logits + g) / tau) @ codebook_0,   g ~ Gumbel(0, 1) (the authors' relaxed sampling),
-so a loss on joints decoded from e (decoder -> de-normalise -> recover_from_ric) has a gradient with respect to
-the logits. `optimize_logits` runs Adam on the logits of one unmasking step; `optimize_latent` optimises the final
-continuous latent (the sum of all quantizer layers' embeddings) directly, with AdamW as the authors do or with the
-batched L-BFGS (the objective is a deterministic, smooth least-squares problem there).
+so a loss on joints decoded from e (decoder -> de-normalise -> recover_from_ric) has a gradient with respect
+to the logits. `optimize_logits` runs Adam on the logits of one unmasking step; `optimize_latent` optimises
+the final continuous latent (the sum of all quantizer layers' embeddings) directly, with AdamW as the authors
+do or with the batched L-BFGS (the objective is a deterministic, smooth least-squares problem there).
 """
 
 from __future__ import annotations

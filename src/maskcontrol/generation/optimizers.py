@@ -1,4 +1,5 @@
-"""Batched optimisers of per-sample objectives: AdamW (the authors') and L-BFGS, both with a per-sample early stop.
+"""Batched optimisers of per-sample objectives: AdamW (the authors') and L-BFGS, both with a
+per-sample early stop.
 
 An objective maps a variable (B, ...) to (per-sample loss (B,), per-sample max target error (B,) or None): the
 B samples are independent problems that share one batched forward and backward pass per evaluation. Pure

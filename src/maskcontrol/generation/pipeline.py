@@ -54,8 +54,8 @@ class MotionOutput:
     features: np.ndarray  # (B, T, 263) the decoder's de-normalised features, zero after each length
     joints: np.ndarray  # (B, T, 22, 3) metres, zero after each length: the rig's motion when it was solved
     decoded_joints: np.ndarray  # (B, T, 22, 3) the decoder's joints before the rig solve (canonical size)
-    # (B, N, Q) token ids sampled before the final-latent optimisation (-1 at pads); decoding them gives the motion
-    # before that optimisation, not `joints`.
+    # (B, N, Q) token ids sampled before the final-latent optimisation (-1 at pads); decoding them gives the
+    # motion before that optimisation, not `joints`.
     sampled_codes: np.ndarray
     rig: Rig | None = None  # the skeleton of the rig solve, None when it did not run
     root: np.ndarray | None = None  # (B, T, 3) root translations of the rig motion
@@ -243,7 +243,8 @@ class MaskControlPipeline:
         )
 
     def save_pretrained(self, model_dir: str | Path, *, dtype: torch.dtype | None = None) -> None:
-        """Write the pipeline folder; `dtype=torch.float16` stores weights in half precision (loaded as fp32)."""
+        """Write the pipeline folder; `dtype=torch.float16` stores weights in half precision
+        (loaded as fp32)."""
         model_dir = Path(model_dir)
         model_dir.mkdir(parents=True, exist_ok=True)
         self.normalizer.save(model_dir / NORMALIZER_FILE)
@@ -257,7 +258,7 @@ class MaskControlPipeline:
                 self.control_branch, self.control_branch.config, model_dir / "control", dtype=dtype
             )
 
-    # ---------------------------------------------------------------------------------------------- generation
+    # --------------------------------------------------------------------------------------------- generation
 
     @property
     def models(self) -> MotionModels:
@@ -295,8 +296,8 @@ class MaskControlPipeline:
 
         control: one ControlSignal per text (or one for all, or None); its targets must lie within the length.
         objective: a differentiable (joints (B, T, 22, 3), lengths (B,)) -> (B,) loss (see `objectives`).
-        finish: run the rig solve (a rigid, planted, on-target skeleton motion; the default) on `rig` (default:
-            the canonical skeleton); False returns the decoder's joints (the ablation).
+        finish: run the rig solve (a rigid, planted, on-target skeleton motion; the default) on `rig`
+            (default: the canonical skeleton); False returns the decoder's joints (the ablation).
         """
         texts = validate_texts(texts)
         lengths = validate_lengths(lengths, len(texts))

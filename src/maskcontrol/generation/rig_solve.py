@@ -1,12 +1,13 @@
-"""The rig solve: the last stage of generation, a rigid skeleton fitted to the generated motion under the constraints.
+"""The rig solve: the last stage of generation, a rigid skeleton fitted to the generated motion
+under the constraints.
 
 The generated joints come from the model's root-relative positions, whose bone lengths change from frame to
-frame. The rig solve finds the root translation (B, T, 3) and the local joint rotations (B, T, 22, 6D) of a rigid
-skeleton (`motion.rig.Rig`) by batched L-BFGS on
+frame. The rig solve finds the root translation (B, T, 3) and the local joint rotations (B, T, 22, 6D) of a
+rigid skeleton (`motion.rig.Rig`) by batched L-BFGS on
   - staying close to the generated joints (positions and frame-to-frame velocities),
   - the joint targets (the same loss as Logits Optimization) and the objective,
-  - feet planted where they are in contact (the model's foot-contact channels, with the foot near the floor and
-    not plainly stepping): no horizontal foot motion between two contact frames,
+  - feet planted where they are in contact (the model's foot-contact channels, with the foot near the floor
+    and not plainly stepping): no horizontal foot motion between two contact frames,
   - no joint below the floor,
   - smoothness (joint accelerations),
 starting from an inverse-kinematics fit of the rig to the generated joints. It is the constraint-aware cleanup
@@ -35,8 +36,9 @@ from maskcontrol.padding import valid_mask
 
 # The joints of the foot-contact channels, in their order [left ankle, left foot, right ankle, right foot].
 CONTACT_JOINTS = (*sk.FOOT_CONTACT_JOINTS_LEFT, *sk.FOOT_CONTACT_JOINTS_RIGHT)
-# A contact joint counts as on the ground below these heights (m; ankle, foot, ankle, foot) on a canonical-size
-# rig: the 95th percentile of the real clip 000612's contact frames is 0.08 m for the ankles, 0.04 m for the toes.
+# A contact joint counts as on the ground below these heights (m; ankle, foot, ankle, foot) on a
+# canonical-size rig: the 95th percentile of the real clip 000612's contact frames is 0.08 m for the ankles,
+# 0.04 m for the toes.
 CONTACT_HEIGHTS = (0.10, 0.06, 0.10, 0.06)
 # ... and moves slower than this (m/s, horizontal, on a canonical-size rig): a foot the model moves faster is
 # stepping, whatever its contact channel says.
@@ -76,9 +78,9 @@ class RigSolution:
 
 
 def foot_contacts(features: Tensor, joints: Tensor, lengths: Tensor, *, scale: float = 1.0) -> Tensor:
-    """(B, T, 4) bool: the model's foot-contact channels of `features` (B, T, 263) where the joint is also near
-    the floor in `joints` (B, T, 22, 3) (heights `CONTACT_HEIGHTS` x `scale`, the rig's size) and slower than
-    CONTACT_SPEED x `scale`; False after each length."""
+    """(B, T, 4) bool: the model's foot-contact channels of `features` (B, T, 263) where the joint is also
+    near the floor in `joints` (B, T, 22, 3) (heights `CONTACT_HEIGHTS` x `scale`, the rig's size) and slower
+    than CONTACT_SPEED x `scale`; False after each length."""
     channels = features[..., FOOT_CONTACT] > 0.5  # (B, T, 4)
     feet = joints[..., list(CONTACT_JOINTS), :]  # (B, T, 4, 3)
     low = feet[..., 1] < torch.as_tensor(CONTACT_HEIGHTS, dtype=joints.dtype, device=joints.device) * scale
@@ -173,10 +175,11 @@ def solve_rig_motion(
     features: np.ndarray | None = None,
     config: RigSolveConfig | None = None,
 ) -> tuple[RigMotion, np.ndarray]:
-    """The rig solve of one motion (T, 22, 3) already at the rig's size: its rig motion and foot contacts (T, 4).
+    """The rig solve of one motion (T, 22, 3) already at the rig's size: its rig motion and foot
+    contacts (T, 4).
 
-    `features` (T, 263) give the foot-contact channels (default: the HumanML3D contacts of `joints` themselves);
-    `signal`: joint targets over the T frames; `objective` as in `solve_rig`.
+    `features` (T, 263) give the foot-contact channels (default: the HumanML3D contacts of `joints`
+    themselves); `signal`: joint targets over the T frames; `objective` as in `solve_rig`.
     """
     joints = np.asarray(joints, dtype=np.float32)
     frames = len(joints)

@@ -37,7 +37,8 @@ class LogitsOptimization(Config):
 class LatentOptimization(Config):
     """Optimisation of the final continuous latent (the sum of all quantizer layers' code embeddings)."""
 
-    # Adam iterations, or L-BFGS objective evaluations (decoder forward + backward passes, the same cost unit).
+    # Adam iterations, or L-BFGS objective evaluations (decoder forward + backward passes,
+    # the same cost unit).
     iterations: int = 0
     optimizer: str = "adam"  # "adam" (AdamW, the authors') or "lbfgs" (batched, a line search per sample)
     # Start from the sampled latent moved by an exact feature-space edit toward the joint targets, as the
@@ -77,11 +78,12 @@ class OptimizationSchedule(Config):
 
 
 SCHEDULES: dict[str, OptimizationSchedule] = {
-    # The authors' setting: 10 steps x 100 Adam iterations + 600 on the latent (~1600 decoder passes per motion).
+    # The authors' setting: 10 steps x 100 Adam iterations + 600 on the latent (~1600 decoder
+    # passes per motion).
     "paper": OptimizationSchedule(LogitsOptimization((100,) * 10), LatentOptimization(600)),
-    # Our default: no per-step logits optimisation; the final latent by batched L-BFGS from the exact warm start,
-    # on differenced residuals, at most 40 decoder passes (40x fewer than "paper"), each sample stopping once
-    # every target is within 1 cm.
+    # Our default: no per-step logits optimisation; the final latent by batched L-BFGS from the exact warm
+    # start, on differenced residuals, at most 40 decoder passes (40x fewer than "paper"), each sample
+    # stopping once every target is within 1 cm.
     "fast": OptimizationSchedule(
         LogitsOptimization(),
         LatentOptimization(40, "lbfgs", warm_start=True, differenced_residuals=True),

@@ -1,7 +1,7 @@
 """Joint targets as batched tensors, and the losses and errors of a motion against them.
 
-The one owner of the joint-target loss: generation's Logits Optimization and the `joint_targets` objective both
-use `joint_target_loss`.
+The one owner of the joint-target loss: generation's Logits Optimization and the `joint_targets` objective
+both use `joint_target_loss`.
 """
 
 from __future__ import annotations
@@ -47,7 +47,8 @@ def joint_target_loss(joints: Tensor, control: ControlTensors) -> Tensor:
 def differenced_target_loss(
     joints: Tensor, control: ControlTensors, absolute_weight: float = ABSOLUTE_WEIGHT
 ) -> Tensor:
-    """Per-sample loss (B,) on joint targets whose residuals are differenced along each joint's controlled frames.
+    """Per-sample loss (B,) on joint targets whose residuals are differenced along each joint's
+    controlled frames.
 
     With r(t) = pred - target at a joint's controlled frames t_1 < t_2 < ..., the terms are r(t_1) and
     r(t_k) - r(t_{k-1}), plus `absolute_weight` x every r(t): zero exactly where `joint_target_loss` is, but a

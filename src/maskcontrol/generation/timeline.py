@@ -941,7 +941,8 @@ def edit_motion(
         signal = ControlSignal(
             joints, kept, kept.astype(np.float32)
         )  # the user's own positions of kept joints
-        # The stitched motion keeps the input's placement (not scaled): its kept joints are pulled onto the input.
+        # The stitched motion keeps the input's placement (not scaled): its kept joints are pulled
+        # onto the input.
         rig_motion, contacts = solve_rig_motion(rig, stitched, signal=signal)
         out = rig_motion.joints()
     distance = np.linalg.norm(out - (joints if finish else source), axis=-1)

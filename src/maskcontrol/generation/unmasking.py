@@ -29,8 +29,8 @@ from maskcontrol.padding import valid_mask
 
 PAD_SCORE = 1e5  # confidence given to tokens that must never be re-masked (pads, already revealed tokens)
 
-# step_hook(step, logits (B, N, K), is_masked (B, N), control (B, N, D) or None) -> (logits, control): what the
-# step samples from, and the control encoding the next step's forward passes see.
+# step_hook(step, logits (B, N, K), is_masked (B, N), control (B, N, D) or None) -> (logits, control): what
+# the step samples from, and the control encoding the next step's forward passes see.
 StepHook = Callable[[int, Tensor, Tensor, Tensor | None], tuple[Tensor, Tensor | None]]
 
 
@@ -83,7 +83,8 @@ def classifier_free_guidance(
     model: nn.Module, inputs: Tensor, cond: Tensor, lengths: Tensor, cond_scale: float, **batched: Tensor
 ) -> Tensor:
     """u + s (c - u) with c = model(inputs, cond, lengths, **batched) and u the same with the null text; s = 1
-    skips u. `batched` are per-sample keyword inputs (B, ...) of the model (a control encoding, a layer index).
+    skips u. `batched` are per-sample keyword inputs (B, ...) of the model (a control encoding,
+    a layer index).
 
     Both passes run as one forward of the doubled batch [conditional; unconditional] (half the calls, which is
     what costs at small batch sizes on a CPU). The null text is the zero vector, exactly what `force_uncond`

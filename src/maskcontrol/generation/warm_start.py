@@ -1,14 +1,15 @@
 """Warm start of the final-latent optimisation: edit the decoded motion in feature space, encode the change.
 
 The joints are read from a few feature channels only (root velocity and height, and the root-relative joint
-positions `ric`), and with the root's yaw rate left alone they are linear in those channels. So the smooth edit
-of those channels that brings the controlled joints to their targets (Gaussian bumps centred at the token rate,
-one per token, `width` frames wide, ridge-regularised) is a linear least-squares problem, solved exactly and
-without the decoder in a few milliseconds (`solve_edit`). The edited motion's local-velocity channels are made to
-agree with its joints, and the start of the final latent is the sampled latent plus the change the tokenizer's
-encoder sees between the edited and the unedited motion (encoding the edited motion outright loses detail that
-the sampled tokens had; BENCHMARKS.md, "What was tried"). The edit is not kept as such (the encoder does not
-reproduce it exactly: the root path drifts); it is where the final-latent optimisation starts.
+positions `ric`), and with the root's yaw rate left alone they are linear in those channels. So the smooth
+edit of those channels that brings the controlled joints to their targets (Gaussian bumps centred at the token
+rate, one per token, `width` frames wide, ridge-regularised) is a linear least-squares problem, solved exactly
+and without the decoder in a few milliseconds (`solve_edit`). The edited motion's local-velocity channels are
+made to agree with its joints, and the start of the final latent is the sampled latent plus the change the
+tokenizer's encoder sees between the edited and the unedited motion (encoding the edited motion outright loses
+detail that the sampled tokens had; BENCHMARKS.md, "What was tried"). The edit is not kept as such (the
+encoder does not reproduce it exactly: the root path drifts); it is where the
+final-latent optimisation starts.
 """
 
 from __future__ import annotations
@@ -48,15 +49,16 @@ def solve_edit(
     width: float,
     ridge: float,
 ) -> Tensor:
-    """Features (B, T, 263) plus the ridge-regularised least-squares edit of the root and ric channels that brings
-    the joints to `targets` (B, T, 22, 3) where `weights` (B, T, 22) > 0 (zero elsewhere), solved exactly.
+    """Features (B, T, 263) plus the ridge-regularised least-squares edit of the root and ric channels that
+    brings the joints to `targets` (B, T, 22, 3) where `weights` (B, T, 22) > 0 (zero elsewhere),
+    solved exactly.
 
     With the yaw rate left alone the joints are linear in the edited channels: root x, z integrate the root
-    velocities of the earlier frames turned to the world, a joint adds its ric offset turned the same way, heights
-    are read directly. The edit is a sum of `centres` Gaussian bumps per channel (`bump_basis`), and the normal
-    equations split: a joint's ric bumps only meet the root's velocity bumps and its own targets, so a Schur
-    complement on the root (2 M unknowns) leaves one small M x M system per joint and axis. `ridge` is the
-    penalty per unit squared bump weight (metres^2, float64 solve).
+    velocities of the earlier frames turned to the world, a joint adds its ric offset turned the same way,
+    heights are read directly. The edit is a sum of `centres` Gaussian bumps per channel (`bump_basis`), and
+    the normal equations split: a joint's ric bumps only meet the root's velocity bumps and its own targets,
+    so a Schur complement on the root (2 M unknowns) leaves one small M x M system per joint and axis. `ridge`
+    is the penalty per unit squared bump weight (metres^2, float64 solve).
     """
     batch, frames = features.shape[:2]
     dtype = torch.float64
@@ -69,8 +71,8 @@ def solve_edit(
     residual = (targets[:, :, used].to(dtype) - joints) * (w > 0)[..., None]  # (B, T, J, 3)
     planar, height = residual[..., [0, 2]], residual[..., 1]  # (B, T, J, 2), (B, T, J)
 
-    # Root path: d root_{x,z}(t) / d (vx, vz) bump weights, R (B, T, axis, 2M); frame t moves by the velocity of
-    # frame t-1 turned by frame t's yaw.
+    # Root path: d root_{x,z}(t) / d (vx, vz) bump weights, R (B, T, axis, 2M); frame t moves by the velocity
+    # of frame t-1 turned by frame t's yaw.
     def integrated(c: Tensor) -> Tensor:
         steps = c[:, 1:, None] * b[None, :-1]  # (B, T-1, M)
         return torch.cat([torch.zeros_like(steps[:, :1]), steps.cumsum(1)], dim=1)  # (B, T, M)
@@ -131,14 +133,15 @@ def warm_start_latent(
     pad: Tensor | None = None,
 ) -> Tensor:
     """A start (B, N, D) for the final-latent optimisation: `latent` (B, N, D) plus the encoder's view of the
-    feature-space edit (`solve_edit`) of its decoded motion toward the joint `targets` (B, T, 22, 3), weighted by
-    `weights` (B, T, 22) (zero: free); zero at `pad` (B, N)."""
+    feature-space edit (`solve_edit`) of its decoded motion toward the joint `targets` (B, T, 22, 3), weighted
+    by `weights` (B, T, 22) (zero: free); zero at `pad` (B, N)."""
     with torch.no_grad():
         decoded = normalizer.denormalize(tokenizer.decode_embedding(latent))  # (B, T, 263)
         edited = solve_edit(
             decoded, targets, weights, centres=latent.shape[1], width=BUMP_WIDTH_FRAMES, ridge=RIDGE
         )
-        # The edit as the encoder sees it, added to the sampled latent: a zero edit leaves the latent as it is.
+        # The edit as the encoder sees it, added to the sampled latent: a zero edit leaves the latent
+        # as it is.
         both = torch.cat(
             [F.with_consistent_velocities(edited), F.with_consistent_velocities(decoded)]
         )  # (2B, T, 263)

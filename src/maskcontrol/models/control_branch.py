@@ -1,10 +1,11 @@
 """The Logits Regularizer: a ControlNet-style trainable copy of the base transformer's layers.
 
 A control encoder (1-D convs, 4x down to the token rate) reads, for every controllable joint, the target, the
-residual (target - the motion decoded from the current tokens) and an explicit mask channel, so a target at the
-origin is never confused with "no target". Its output enters the copied layers through a zero-initialised
-linear; each copied layer's output enters the frozen base layer of the same depth through another zero-initialised
-linear. At initialisation the controlled model's logits are therefore exactly the base model's.
+residual (target - the motion decoded from the current tokens) and an explicit mask channel, so a target at
+the origin is never confused with "no target". Its output enters the copied layers through a zero-initialised
+linear; each copied layer's output enters the frozen base layer of the same depth through another
+zero-initialised linear. At initialisation the controlled model's logits are therefore exactly the base
+model's.
 
 Unlike the authors' code (which also feeds the control embedding to the frozen branch), the frozen branch sees
 only its own input, as in the paper's Fig. 2(c) and in ControlNet.
@@ -64,8 +65,8 @@ def _zero_linear(dim: int) -> nn.Linear:
 def control_input(targets: Tensor, mask: Tensor, current: Tensor, joints: Sequence[int]) -> Tensor:
     """The control encoder's input (B, T, 7 J) for the controllable `joints`.
 
-    targets: (B, T, 22, 3) metres; mask: (B, T, 22) bool; current: (B, T, 22, 3) joints decoded from the current
-    tokens. Per joint: [target * m, (target - current) * m, m].
+    targets: (B, T, 22, 3) metres; mask: (B, T, 22) bool; current: (B, T, 22, 3) joints decoded from the
+    current tokens. Per joint: [target * m, (target - current) * m, m].
     """
     index = torch.as_tensor(list(joints), device=targets.device)
     m = mask[:, :, index].to(targets.dtype)[..., None]  # (B, T, J, 1)
@@ -100,7 +101,8 @@ class ControlBranch(nn.Module):
         self.layer_zero = nn.ModuleList(_zero_linear(d) for _ in self.layers)
 
     def encode(self, signal: Tensor) -> Tensor:
-        """The control encoder's contribution (B, N, D) to the motion positions, from a signal (B, 4 N, 7 J)."""
+        """The control encoder's contribution (B, N, D) to the motion positions, from a
+        signal (B, 4 N, 7 J)."""
         return self.input_zero(self.encoder(signal).transpose(1, 2))  # (B, N, D)
 
     def forward(
@@ -116,8 +118,8 @@ class ControlBranch(nn.Module):
     ) -> list[Tensor]:
         """Per-layer offsets (each (B, N + 1, D)) for `base.forward(..., layer_offsets=...)`.
 
-        signal: (B, 4 N, 7 J) from `control_input`; or `encoded` = `self.encode(signal)` (B, N, D), computed once
-        and reused (both CFG passes of a sampling step see the same signal).
+        signal: (B, 4 N, 7 J) from `control_input`; or `encoded` = `self.encode(signal)` (B, N, D), computed
+        once and reused (both CFG passes of a sampling step see the same signal).
         """
         if encoded is None:
             if signal is None:
@@ -138,8 +140,8 @@ class ControlBranch(nn.Module):
 class ControlledTransformer(nn.Module):
     """Base transformer + control branch behind the base's forward signature, for the one unmasking loop.
 
-    `forward(..., control=encoding)` runs the base with the branch's per-layer offsets for the control encoding
-    (B, N, D) from `ControlBranch.encode` (computed once per signal, reused by both CFG passes).
+    `forward(..., control=encoding)` runs the base with the branch's per-layer offsets for the control
+    encoding (B, N, D) from `ControlBranch.encode` (computed once per signal, reused by both CFG passes).
     """
 
     def __init__(self, base: MaskedTransformer, branch: ControlBranch):

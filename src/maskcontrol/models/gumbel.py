@@ -1,4 +1,5 @@
-"""Gumbel noise: the one sampler used by the tokenizer's stochastic code assignment, token sampling and DES."""
+"""Gumbel noise: the one sampler used by the tokenizer's stochastic code assignment, token sampling
+and DES."""
 
 from __future__ import annotations
 

@@ -13,8 +13,9 @@ Data parallel training: when `torch.distributed` is initialised with more than o
 forward keeps the quantizers identical on all ranks, as if one process saw the global batch: the EMA batch
 statistics are summed across ranks (all_reduce), the first-batch codebook init and the dead-code replacements
 are drawn on rank 0 from the vectors of all ranks (all_gather) and broadcast, and the number of layers kept by
-quantize dropout is rank 0's. Every rank must therefore run the same training forwards (as under DDP); to train
-one alone inside a process group, set `sync_distributed = False` on the `ResidualQuantizer` and its layers.
+quantize dropout is rank 0's. Every rank must therefore run the same training forwards (as under DDP); to
+train one alone inside a process group, set `sync_distributed = False` on the `ResidualQuantizer` and its
+layers.
 """
 
 from __future__ import annotations
@@ -126,7 +127,8 @@ def _sync_world_size(enabled: bool) -> int:
 
 
 def _gather_rows(x: Tensor, world_size: int) -> Tensor:
-    """The rows of x (M_r, D) of every rank, concatenated in rank order: the same (sum M_r, D) on each rank."""
+    """The rows of x (M_r, D) of every rank, concatenated in rank order: the same
+    (sum M_r, D) on each rank."""
     size = torch.tensor([x.shape[0]], device=x.device)
     sizes = [torch.zeros_like(size) for _ in range(world_size)]
     dist.all_gather(sizes, size)
@@ -339,7 +341,8 @@ class MotionTokenizer(nn.Module):
         return self.config.num_codes
 
     def encode_latent(self, features: Tensor) -> Tensor:
-        """The encoder's continuous latent (B, T/4, D) of normalised features (B, T, F), before quantization."""
+        """The encoder's continuous latent (B, T/4, D) of normalised features (B, T, F), before
+        quantization."""
         step = self.config.frames_per_token
         if features.dim() != 3 or features.shape[-1] != self.config.feature_dim or features.shape[1] % step:
             raise ValueError(

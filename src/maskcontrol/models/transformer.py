@@ -166,7 +166,8 @@ class MaskedTransformer(_Backbone):
         return self.token_emb(ids.masked_fill(ids < 0, self.pad_id))
 
     def embed(self, ids: Tensor, cond: Tensor, *, force_uncond: bool = False) -> Tensor:
-        """The input sequence (B, N + 1, D): [text token, projected token embeddings + positional encoding]."""
+        """The input sequence (B, N + 1, D): [text token,
+        projected token embeddings + positional encoding]."""
         x = self.pos_enc(self.input_proj(self.token_embedding(ids)))  # (B, N, D)
         return torch.cat([self.condition(cond, force_uncond), x], dim=1)  # (B, N + 1, D)
 

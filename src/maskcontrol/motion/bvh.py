@@ -480,8 +480,8 @@ _CHANNEL_NAMES = {f"{axis}{kind}" for axis in "XYZ" for kind in ("position", "ro
 
 
 def parse_bvh(text: str, source: str = "BVH", *, min_frames: int = 2) -> BvhData:
-    """Parse BVH text into its hierarchy and channel values; raises InputError naming the problem. A motion needs
-    `min_frames` frames (0 to read just a skeleton)."""
+    """Parse BVH text into its hierarchy and channel values; raises InputError naming the problem. A motion
+    needs `min_frames` frames (0 to read just a skeleton)."""
     text = text.lstrip("\ufeff")
     head, sep, motion = _split_motion(text)
     lines = [line.split() for line in head.splitlines()]

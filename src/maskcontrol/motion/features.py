@@ -1,4 +1,5 @@
-"""The HumanML3D 263-d motion representation: joints <-> features (layout in `feature_layout`), normalisation."""
+"""The HumanML3D 263-d motion representation: joints <-> features (layout in
+`feature_layout`), normalisation."""
 
 from __future__ import annotations
 
@@ -49,8 +50,8 @@ def _as_joints(joints: np.ndarray | Tensor) -> Tensor:
 def canonicalize_joints(joints: np.ndarray | Tensor, *, retarget: bool = True) -> np.ndarray:
     """HumanML3D canonical placement of a motion (T, 22, 3) -> (T, 22, 3) float64.
 
-    Retarget to the canonical skeleton (optional), put the lowest point of the clip on the floor, move the frame-0
-    root to x = z = 0, and turn the body so that at frame 0 it faces +Z.
+    Retarget to the canonical skeleton (optional), put the lowest point of the clip on the floor, move the
+    frame-0 root to x = z = 0, and turn the body so that at frame 0 it faces +Z.
     """
     positions = _as_joints(joints)
     if retarget:
@@ -79,12 +80,12 @@ def joints_to_features(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The full HumanML3D process: joints (T, 22, 3) in metres, Y up -> features (T-1, 263) float32.
 
-    Returns (features, canonical_joints): the second is the motion after retargeting and canonical placement (what
-    `features_to_joints(features)` reproduces for its T-1 frames).
+    Returns (features, canonical_joints): the second is the motion after retargeting and canonical placement
+    (what `features_to_joints(features)` reproduces for its T-1 frames).
 
     One deliberate difference from the original script: the root angular velocity takes the sign-canonical
-    quaternion (w >= 0) before arcsin, so a facing that crosses +-180 degrees between two frames gives the small
-    true turn instead of a sign-flipped one.
+    quaternion (w >= 0) before arcsin, so a facing that crosses +-180 degrees between two frames gives the
+    small true turn instead of a sign-flipped one.
     """
     positions = torch.as_tensor(canonicalize_joints(joints, retarget=retarget))  # (T, 22, 3) float64
     num_frames = positions.shape[0]
@@ -137,8 +138,9 @@ def _unturn(cos: Tensor, sin: Tensor, x: Tensor, z: Tensor) -> tuple[Tensor, Ten
 
 
 def facing_turn(features: Tensor) -> tuple[Tensor, Tensor]:
-    """cos and sin (..., T) of the turn that takes a frame's facing-frame x, z to the world's: world x = cos x -
-    sin z, world z = sin x + cos z (for ric offsets and, one frame later, root velocities)."""
+    """cos and sin (..., T) of the turn that takes a frame's facing-frame x, z to the world's:
+    world x = cos x - sin z, world z = sin x + cos z (for ric offsets and, one frame later, root
+    velocities)."""
     half_angle = _root_yaw(features)
     return torch.cos(2 * half_angle), torch.sin(2 * half_angle)
 
@@ -179,8 +181,8 @@ def _mask_padding(joints: Tensor, lengths: Tensor | list[int] | None) -> Tensor:
 def features_to_joints(features: Tensor | np.ndarray, lengths: Tensor | list[int] | None = None) -> Tensor:
     """HumanML3D `recover_from_ric`: features (..., T, 263) -> global joints (..., T, 22, 3), differentiable.
 
-    lengths: optional (B,) valid frame counts for a batch (B, T, 263); frames at or after a sample's length are
-    zeroed. Recovery is causal in time, so padding never changes the valid frames.
+    lengths: optional (B,) valid frame counts for a batch (B, T, 263); frames at or after a sample's length
+    are zeroed. Recovery is causal in time, so padding never changes the valid frames.
     """
     if isinstance(features, np.ndarray):
         features = torch.as_tensor(features)
@@ -255,7 +257,8 @@ class Normalizer:
         return cls(mean, np.maximum(std, min_std))
 
     def with_feature_bias(self, bias: float = 5.0) -> Normalizer:
-        """MoMask's tokenizer trick: divide the std of root and contact features by `bias` (up-weights them)."""
+        """MoMask's tokenizer trick: divide the std of root and contact features by `bias`
+        (up-weights them)."""
         std = self.std.copy()
         for group in (ROOT_ROT_VEL, ROOT_LIN_VEL, ROOT_HEIGHT, FOOT_CONTACT):
             std[group] = std[group] / bias
@@ -288,6 +291,7 @@ class Normalizer:
 
 
 def humanml3d_normalizer() -> Normalizer:
-    """The real HumanML3D dataset's feature mean/std (row 0 mean, row 1 std), as used by MoMask/MaskControl."""
+    """The real HumanML3D dataset's feature mean/std (row 0 mean, row 1 std), as used by
+    MoMask/MaskControl."""
     with resources.as_file(resources.files("maskcontrol") / "assets" / "humanml3d_mean_std.npy") as path:
         return Normalizer.load(path)

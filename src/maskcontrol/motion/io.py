@@ -2,11 +2,11 @@
 
 `convert_motion` is what `maskcontrol convert IN --to {joints,features,bvh} -o OUT [--fps F]` calls.
 
-Conventions: joints in metres, Y up, at 20 fps (HumanML3D). A `.npy` file holding an array of shape (T, 22, 3) is
-joints, one of shape (T, 263) is features (raw, not normalised); a leading batch axis of size 1 is accepted. A
-`.npy` input is taken to be at 20 fps unless told otherwise; a `.bvh` file states its own frame rate and is
-resampled to 20 fps on reading. Every file is written atomically (a temporary file in the same folder, then
-renamed), so a failed save never leaves a partial file.
+Conventions: joints in metres, Y up, at 20 fps (HumanML3D). A `.npy` file holding an array of shape (T, 22, 3)
+is joints, one of shape (T, 263) is features (raw, not normalised); a leading batch axis of size 1 is
+accepted. A `.npy` input is taken to be at 20 fps unless told otherwise; a `.bvh` file states its own frame
+rate and is resampled to 20 fps on reading. Every file is written atomically (a temporary file in the same
+folder, then renamed), so a failed save never leaves a partial file.
 """
 
 from __future__ import annotations
@@ -80,7 +80,8 @@ def _classify(array: np.ndarray, source: str) -> tuple[Literal["joints", "featur
 
 
 def _check_range(joints: np.ndarray, source: str) -> np.ndarray:
-    """Joints finite and within +-sk.MAX_COORDINATE metres (larger is a unit mistake, and overflows float32)."""
+    """Joints finite and within +-sk.MAX_COORDINATE metres (larger is a unit mistake, and overflows
+    float32)."""
     if not np.isfinite(joints).all():
         raise InputError(f"{source}: the joint positions contain NaN or infinite values")
     if joints.size and np.abs(joints).max() > sk.MAX_COORDINATE:

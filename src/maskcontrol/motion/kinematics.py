@@ -1,8 +1,9 @@
 """Inverse and forward kinematics on the HumanML3D skeleton (torch, batched over leading dims).
 
-These follow HumanML3D's `Skeleton` semantics: the rotation stored for joint j is the local rotation that turns the
-rest-pose direction of bone (parent(j) -> j) into its posed direction, and every kinematic chain starts from the
-root rotation (the arm chains start at spine3 but accumulate from the root rotation, as in HumanML3D).
+These follow HumanML3D's `Skeleton` semantics: the rotation stored for joint j is the local rotation that
+turns the rest-pose direction of bone (parent(j) -> j) into its posed direction, and every kinematic chain
+starts from the root rotation (the arm chains start at spine3 but accumulate from the root rotation, as in
+HumanML3D).
 """
 
 from __future__ import annotations
@@ -21,8 +22,8 @@ def facing_forward(joints: Tensor, *, humanml3d_ik_variant: bool = False) -> Ten
 
     across = (right_hip - left_hip) + (right_shoulder - left_shoulder); forward = up x across.
     HumanML3D's `inverse_kinematics_np` unpacks its face-joint list in another order and so uses
-    (left_hip - right_hip) + (right_shoulder - left_shoulder): `humanml3d_ik_variant=True` reproduces that, which the
-    root rotations of the 263-d features depend on.
+    (left_hip - right_hip) + (right_shoulder - left_shoulder): `humanml3d_ik_variant=True` reproduces that,
+    which the root rotations of the 263-d features depend on.
     """
     r_hip, l_hip, r_sdr, l_sdr = sk.FACE_JOINTS
     hips = joints[..., r_hip, :] - joints[..., l_hip, :]
@@ -37,7 +38,8 @@ def facing_forward(joints: Tensor, *, humanml3d_ik_variant: bool = False) -> Ten
 
 
 def root_rotations(joints: Tensor, *, smooth_sigma: float = 20.0) -> Tensor:
-    """HumanML3D root rotations (T, 4): yaw turning each frame's (smoothed) facing onto +Z; frame 0 is identity.
+    """HumanML3D root rotations (T, 4): yaw turning each frame's (smoothed) facing onto +Z;
+    frame 0 is identity.
 
     joints: (T, 22, 3) one clip (the Gaussian smoothing runs along time).
     """
@@ -76,7 +78,8 @@ def inverse_kinematics(joints: Tensor, root_quat: Tensor) -> Tensor:
 def forward_kinematics(quats: Tensor, root_pos: Tensor, offsets: Tensor | np.ndarray | None = None) -> Tensor:
     """Joint positions (..., 22, 3) from local rotations (..., 22, 4) and root positions (..., 3).
 
-    offsets: rest-pose bone vectors (22, 3) or (..., 22, 3); the canonical skeleton by default. Differentiable.
+    offsets: rest-pose bone vectors (22, 3) or (..., 22, 3); the canonical skeleton by default.
+    Differentiable.
     """
     if offsets is None:
         offsets = sk.CANONICAL_OFFSETS
@@ -94,8 +97,8 @@ def forward_kinematics(quats: Tensor, root_pos: Tensor, offsets: Tensor | np.nda
 
 def retarget_to_canonical(joints: Tensor) -> Tensor:
     """Give a motion (T, 22, 3) the canonical bone lengths, keeping every bone direction (HumanML3D
-    `uniform_skeleton`): the root trajectory is scaled by the ratio of canonical to source leg length (thigh+shin),
-    then IK and FK with the canonical offsets rebuild the joints."""
+    `uniform_skeleton`): the root trajectory is scaled by the ratio of canonical to source leg length
+    (thigh+shin), then IK and FK with the canonical offsets rebuild the joints."""
     knee, ankle = sk.LEG_SCALE_JOINTS
     first = joints[0]
     thigh = (first[knee] - first[sk.PARENTS[knee]]).norm()

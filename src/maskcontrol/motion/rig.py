@@ -1,13 +1,13 @@
-"""A rigid 22-joint skeleton (a rig) and its kinematics: forward kinematics, an inverse-kinematics fit, and the
-files a rig motion is written to (BVH on the rig itself, one rotation per joint, and an npz for scripts).
+"""A rigid 22-joint skeleton (a rig) and its kinematics: forward kinematics, an inverse-kinematics fit, and
+the files a rig motion is written to (BVH on the rig itself, one rotation per joint, and an npz for scripts).
 
 A rig has our joint topology (`skeleton.PARENTS`) and its own rest offsets: joint j sits at
     p_j = p_parent + R_parent o_j,     R_j = R_parent r_j,
 with o_j the rest offset of j in its parent's frame, r_j the local rotation of j and R_0 = r_0, p_0 the root
-translation. The canonical rig is the HumanML3D skeleton in a T-pose facing +Z (Y up), its hips and collars where real bodies
-hold them (`skeleton.BRANCH_REST_OFFSETS`); a user's rig is read
-from a BVH file (SMPL or Hips/LeftUpLeg naming): its rest offsets and joint names, the bones between our joints
-(e.g. Mixamo's three spine joints) merged into the offsets of the joints we keep.
+translation. The canonical rig is the HumanML3D skeleton in a T-pose facing +Z (Y up), its hips and collars
+where real bodies hold them (`skeleton.BRANCH_REST_OFFSETS`); a user's rig is read from a BVH file (SMPL or
+Hips/LeftUpLeg naming): its rest offsets and joint names, the bones between our joints (e.g. Mixamo's three
+spine joints) merged into the offsets of the joints we keep.
 """
 
 from __future__ import annotations
@@ -176,7 +176,8 @@ def forward_kinematics(rig_offsets: Tensor, root: Tensor, rotations: Tensor) -> 
 
 
 def fit_rig(rig: Rig, joints: Tensor) -> tuple[Tensor, Tensor]:
-    """Root translations (..., 3) and local rotations (..., 22, 3, 3) that pose `rig` like `joints` (..., 22, 3).
+    """Root translations (..., 3) and local rotations (..., 22, 3, 3) that pose `rig` like
+    `joints` (..., 22, 3).
 
     Inverse kinematics joint by joint from the root: a joint with one child turns (by the shortest arc, no
     added twist) so that its bone points at the child's position; a joint with several children (pelvis,

@@ -131,8 +131,8 @@ RAW_OFFSETS = np.array(
 # Canonical bone lengths in metres, for joints 1..21 (the bone from PARENTS[j] to j).
 # HumanML3D retargets every subject to one skeleton, so these are dataset constants. Measured from the real
 # clip 000612 (shared/data/humanml3d, copied to examples/000612.npy): joints recovered from its features with
-# `features_to_joints`, then the mean over 199 frames of |joint - parent|; over the clip every length varies by
-# less than 4 micrometres (see tests/test_features.py::test_bone_lengths_constant_on_real_clip).
+# `features_to_joints`, then the mean over 199 frames of |joint - parent|; over the clip every length varies
+# by less than 4 micrometres (see tests/test_features.py::test_bone_lengths_constant_on_real_clip).
 BONE_LENGTHS = np.array(
     [
         0.0,
@@ -162,11 +162,12 @@ BONE_LENGTHS = np.array(
 )
 CANONICAL_OFFSETS = RAW_OFFSETS * BONE_LENGTHS[:, None]  # (22, 3) rest-pose offsets, metres
 
-# Rest offsets (metres, in the parent's frame) of the children of the two branching joints, as bodies hold them:
-# HumanML3D aims every bone on its own (its raw offsets point the hips straight sideways), but in real motions the
-# pelvis's children (hips, spine1) and spine3's (neck, collars) keep one rigid arrangement. Measured from clip
-# 000612: the Procrustes mean of each arrangement over its frames, turned as a whole to best match the T-pose; a
-# rigid skeleton with these offsets reproduces the clip within 0.002 mm (tests/test_rig.py).
+# Rest offsets (metres, in the parent's frame) of the children of the two branching joints, as bodies hold
+# them: HumanML3D aims every bone on its own (its raw offsets point the hips straight sideways), but in real
+# motions the pelvis's children (hips, spine1) and spine3's (neck, collars) keep one rigid arrangement.
+# Measured from clip 000612: the Procrustes mean of each arrangement over its frames, turned as a whole to
+# best match the T-pose; a rigid skeleton with these offsets reproduces the clip within 0.002 mm
+# (tests/test_rig.py).
 BRANCH_REST_OFFSETS: dict[int, tuple[float, float, float]] = {
     LEFT_HIP: (0.059376, -0.07577, -0.036846),
     RIGHT_HIP: (-0.065731, -0.080989, -0.034562),
