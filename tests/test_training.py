@@ -332,3 +332,33 @@ def test_torchrun_two_processes_end_identical(data_dir, tmp_path):
     assert any("code_count" in k for k in rank0) and any("codebook" in k for k in rank0)
     assert_same_state(rank0, safetensors.torch.load_file(tmp_path / "m" / "tokenizer" / "model.safetensors"))
     assert torch.load(training_state_path(tmp_path / "m" / "tokenizer"), weights_only=True)["step"] == 8
+
+
+def test_token_cache_gives_the_tokens_of_the_crops(tiny_pipeline, real_features, tmp_path):
+    """Cached ids of a crop = the tokenizer's ids of that crop: exactly for a whole clip, away from the crop's
+    edges for any other (the cache's tokens see the clip around a crop, an encoded crop sees padding)."""
+    from maskcontrol.data.dataset import MotionRecord
+    from maskcontrol.training.token_cache import TokenCache
+
+    tokenizer, normalizer = tiny_pipeline.tokenizer, tiny_pipeline.normalizer
+    records = [MotionRecord("a", real_features[:199], []), MotionRecord("b", real_features[7:150], [])]
+    cache = TokenCache.build(tokenizer, normalizer, records, path=tmp_path / "cache.pt")
+    assert (tmp_path / "cache.pt").is_file()
+    again = TokenCache.build(tokenizer, normalizer, records, path=tmp_path / "cache.pt")  # loaded, same key
+    assert again.key == cache.key and torch.equal(again.phases[1][0], cache.phases[1][0])
+
+    def encoded(record: int, start: int, length: int) -> torch.Tensor:
+        clip = normalizer.normalize(records[record].features[start : start + length]).astype(np.float32)
+        with torch.no_grad():
+            return tokenizer.encode(torch.from_numpy(clip)[None])[0]  # (N, Q)
+
+    whole, tokens = cache.codes(torch.tensor([0]), torch.tensor([0]), torch.tensor([196]), 50)
+    assert tokens.tolist() == [49] and torch.equal(whole[0, :49], encoded(0, 0, 196))
+    assert (whole[0, 49:] == -1).all()
+    for record, start, length in ((0, 13, 120), (1, 6, 80), (0, 2, 64)):
+        ids, _ = cache.codes(torch.tensor([record]), torch.tensor([start]), torch.tensor([length]), 49)
+        inner = slice(3, length // 4 - 3)  # the receptive field of the edges
+        agree = (ids[0, inner] == encoded(record, start, length)[inner]).float().mean()
+        assert agree > 0.9, (record, start, length, float(agree))
+    changed = TokenCache.build(tokenizer, normalizer, records[:1], path=tmp_path / "cache.pt")
+    assert changed.key != cache.key and len(changed.phases[0]) == 1  # other clips: rebuilt

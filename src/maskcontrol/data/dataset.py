@@ -179,6 +179,8 @@ class TextMotionDataset(Dataset):
             "caption": caption.text,
             "tokens": " ".join(caption.tokens),
             "length": length,
+            "record": index,  # which record and where the crop starts: the stages look up its token ids
+            "start": start,
         }
         if self.with_joints:
             joints = np.zeros((self.max_frames, sk.NUM_JOINTS, 3), dtype=np.float32)

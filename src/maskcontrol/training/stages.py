@@ -32,13 +32,13 @@ from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import Normalizer, features_to_joints
-from maskcontrol.padding import valid_mask
 from maskcontrol.training.losses import (
     masked_lm_loss,
     masked_transformer_loss,
     prepare_masked_inputs,
     residual_transformer_loss,
 )
+from maskcontrol.training.token_cache import TokenCache
 
 FEATURE_BIAS = 5.0  # MoMask: root and foot-contact features weigh 5x in the tokenizer's loss
 VALIDATION_SAMPLES = 128  # validation uses at most this many samples, for speed
@@ -54,7 +54,8 @@ def _frozen(module: nn.Module) -> nn.Module:
 def _validation_items(dataset: TextMotionDataset, batch_size: int) -> Iterator[dict]:
     count = min(len(dataset), VALIDATION_SAMPLES)
     for start in range(0, count, batch_size):
-        yield default_collate([dataset[i] for i in range(start, min(count, start + batch_size))])
+        batch = default_collate([dataset[i] for i in range(start, min(count, start + batch_size))])
+        yield {**batch, "split": "val"}  # the token cache of the validation split
 
 
 class _TextStage:
@@ -84,18 +85,29 @@ class _TextStage:
         self.text.precompute(self.dataset.captions() + self.val_dataset.captions())
         if len(self.text) > before:
             self.text.save(cache)
+        # Every clip's token ids, encoded once (minutes) instead of in every batch.
+        state = self.model_dir / "training_state"
+        self.tokens = {
+            "train": TokenCache.build(
+                self.tokenizer, self.normalizer, self.dataset.records, path=state / "token_cache_train.pt"
+            ),
+            "val": TokenCache.build(
+                self.tokenizer, self.normalizer, self.val_dataset.records, path=state / "token_cache_val.pt"
+            ),
+        }
         self.batch_size = batch_size
 
     def cond(self, captions: list[str], device: torch.device) -> Tensor:
         return self.text.encode(list(captions)).to(device)  # (B, C)
 
-    @torch.no_grad()
-    def codes(self, features: Tensor, lengths: Tensor) -> tuple[Tensor, Tensor]:
-        """Token ids (B, N, Q) of normalised features (B, T, 263) with -1 at pads, and token lengths (B,)."""
-        tokens = lengths // sk.UNIT_LENGTH
-        codes = self.tokenizer.encode(features)  # (B, N, Q)
-        valid = valid_mask(tokens, codes.shape[1])
-        return codes.masked_fill(~valid[..., None], -1), tokens
+    def codes(self, batch: dict, device: torch.device) -> tuple[Tensor, Tensor]:
+        """Token ids (B, N, Q) of a batch's crops with -1 at pads (N = the padded frames / 4), and token lengths
+        (B,), from the token cache of the batch's split (training batches hold train records, validation ones
+        val records)."""
+        split = "val" if batch.get("split") == "val" else "train"
+        num_tokens = batch["features"].shape[1] // sk.UNIT_LENGTH
+        codes, tokens = self.tokens[split].codes(batch["record"], batch["start"], batch["length"], num_tokens)
+        return codes.to(device), tokens.to(device)
 
 
 # ----------------------------------------------------------------------------------------------- tokenizer
@@ -191,8 +203,7 @@ class TransformerStage(_TokenModelStage):
 
     def _loss(self, module: nn.Module, batch: dict, generator: torch.Generator):
         device = next(self.module.parameters()).device
-        features, lengths = batch["features"].to(device), batch["length"].to(device)
-        codes, tokens = self.codes(features, lengths)
+        codes, tokens = self.codes(batch, device)
         return masked_transformer_loss(
             self.module,
             codes[..., 0],
@@ -218,8 +229,7 @@ class ResidualStage(_TokenModelStage):
 
     def _loss(self, module: nn.Module, batch: dict, generator: torch.Generator):
         device = next(self.module.parameters()).device
-        features, lengths = batch["features"].to(device), batch["length"].to(device)
-        codes, tokens = self.codes(features, lengths)
+        codes, tokens = self.codes(batch, device)
         return residual_transformer_loss(
             self.module,
             codes,
@@ -269,9 +279,9 @@ class ControlStage(_TextStage):
         self, module: nn.Module, batch: dict, generator: torch.Generator
     ) -> tuple[Tensor, Tensor, Tensor]:
         device = next(self.module.parameters()).device
-        features, lengths = batch["features"].to(device), batch["length"].to(device)
+        lengths = batch["length"].to(device)
         targets = batch["joints"].to(device)  # (B, T, 22, 3)
-        codes, tokens = self.codes(features, lengths)
+        codes, tokens = self.codes(batch, device)
         inputs = prepare_masked_inputs(self.transformer, codes[..., 0], tokens, generator=generator)
         pad = ~inputs.valid
         codebook = self.tokenizer.codebook(0)  # (K, D)
