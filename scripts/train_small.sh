@@ -1,14 +1,22 @@
 #!/usr/bin/env bash
-# Trains the `small` model on a synthetic dataset, stage by stage, on CPU. Every stage resumes if interrupted.
+# The training campaign of the `small` model on CPU: the single source of every stage's flags.
 # usage: scripts/train_small.sh DATA_DIR MODEL_DIR [steps multiplier, default 1] [INIT_MODEL_DIR]
+#   DATA_DIR is re-created from its seed when it is missing (DATA_N clips, DATA_SEED; default 20000 / 11).
 #   INIT_MODEL_DIR (e.g. src/maskcontrol/pretrained/default): start each stage from that model's component
 #   (fine-tuning) instead of random weights; its normaliser is kept so the weights stay valid.
-#   STAGES="tokenizer transformer" limits the stages (default: all five, in order).
+#   STAGES="transformer control" limits the stages (default: all five, in order).
+#   Every stage checkpoints atomically every 250 steps and resumes from its last checkpoint when run again, so
+#   the campaign survives being killed: run the same command again.
 set -euo pipefail
 DATA=${1:?data folder}; MODEL=${2:?model folder}; SCALE=${3:-1}; INIT=${4:-}
 MC=${MC:-.venv/bin/maskcontrol}
 STAGES=${STAGES:-tokenizer transformer residual control evaluator}
+DATA_N=${DATA_N:-20000}; DATA_SEED=${DATA_SEED:-11}
 steps() { python3 -c "print(max(1, int($1 * $SCALE)))"; }
+if [ ! -f "$DATA/train.txt" ]; then
+  echo "== synthesizing $DATA ($DATA_N clips, seed $DATA_SEED) $(date -u +%FT%TZ)"
+  $MC data synth --out "$DATA" --n "$DATA_N" --seed "$DATA_SEED"
+fi
 mkdir -p "$MODEL"
 if [ -n "$INIT" ] && [ ! -f "$MODEL/normalizer.npy" ]; then cp "$INIT/normalizer.npy" "$INIT/pipeline.json" "$MODEL/"; fi
 run() {  # stage steps batch [extra args]
@@ -23,8 +31,8 @@ run() {  # stage steps batch [extra args]
     --steps "$n" --log-every 50 --save-every 250 $start "$@"
 }
 run tokenizer 500 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
-run transformer 600 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
-run residual 300 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
-run control 160 --batch-size 16 --lr 2e-4 --warmup 25 --eval-every 0
-run evaluator 300 --batch-size 32 --lr 2e-4 --warmup 25 --eval-every 0
+run transformer 600 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 1000
+run residual 400 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 1000
+run control 300 --batch-size 16 --lr 2e-4 --warmup 25 --eval-every 1000
+run evaluator 300 --batch-size 32 --lr 2e-4 --warmup 100 --eval-every 500
 echo "== done $(date -u +%FT%TZ)"

@@ -89,7 +89,8 @@ def read_split(
         motion_path = root / "new_joint_vecs" / f"{clip_id}.npy"
         text_path = root / "texts" / f"{clip_id}.txt"
         if not motion_path.is_file() or not text_path.is_file():
-            continue  # HumanML3D's split files list a few ids without files; the original loaders skip them too
+            # HumanML3D's split files list a few ids without files; the original loaders skip them too.
+            continue
         features = load_npy(motion_path)  # header-checked, never unpickled
         if features.ndim != 2 or features.shape[1] != FEATURE_DIM:
             raise InputError(f"{motion_path} has shape {features.shape}, expected (T, {FEATURE_DIM})")
@@ -127,9 +128,9 @@ def load_normalizer(root: Path) -> Normalizer:
 class TextMotionDataset(Dataset):
     """(normalised features padded to max_frames, caption, length[, joints]) samples, as in MoMask.
 
-    Each item picks one of its captions, crops the motion to a multiple of `unit_length` frames (with probability
-    1/3 one unit shorter) at a random start. Randomness comes from (seed, epoch, index), so an epoch is the same
-    whatever the number of workers or processes; call `set_epoch` every epoch.
+    Each item picks one of its captions, crops the motion to a multiple of `unit_length` frames (with
+    probability 1/3 one unit shorter) at a random start. Randomness comes from (seed, epoch, index), so an
+    epoch is the same whatever the number of workers or processes; call `set_epoch` every epoch.
     """
 
     def __init__(
@@ -190,7 +191,8 @@ class TextMotionDataset(Dataset):
 
 
 class MotionWindowDataset(Dataset):
-    """Every `window`-frame window of every clip of a split (normalised), for tokenizer training (MoMask: 64)."""
+    """Every `window`-frame window of every clip of a split (normalised), for tokenizer training (MoMask:
+    64)."""
 
     def __init__(
         self,

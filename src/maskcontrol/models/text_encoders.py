@@ -407,7 +407,8 @@ class ClipTextEncoder(_FrozenEncoder):
         if not has_weights and any((folder / name).is_file() for name in PICKLED_WEIGHT_FILES):
             raise InputError(
                 f"CLIP folder {folder} holds its weights only as pytorch_model.bin, a pickle, which is never "
-                "opened; convert it to model.safetensors (model.save_pretrained(folder, safe_serialization=True))"
+                "opened; convert it to model.safetensors "
+                "(model.save_pretrained(folder, safe_serialization=True))"
             )
         missing = []
         if not (folder / "config.json").is_file():

@@ -84,8 +84,8 @@ class TrainingTask(Protocol):
     def parameters(self) -> Iterator[nn.Parameter]: ...
 
     def training_step(self, module: nn.Module, batch: Any, generator: torch.Generator) -> tuple[Tensor, dict]:
-        """Loss of one batch; `module` is `self.module`, possibly wrapped for data parallelism: call it for the
-        forward pass so gradients synchronise."""
+        """Loss of one batch; `module` is `self.module`, possibly wrapped for data parallelism: call it for
+        the forward pass so gradients synchronise."""
 
     def validate(self) -> dict[str, float]:
         """Validation metrics (run on rank 0 only), the first key being the one to watch."""

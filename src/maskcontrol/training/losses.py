@@ -1,9 +1,9 @@
 """The training losses of the token models, called by the training stages and checked by the tests.
 
-- Base transformer (MoMask): a cosine-scheduled share of the real tokens is masked (`random_mask`), BERT-corrupted
-  (`bert_corrupt`: 10 % random codes, then 88 % of the rest [MASK]), and predicted; cross-entropy on the masked
-  positions (`masked_lm_loss`, loss_on="masked"), or on all real positions (the Logits Regularizer's logits
-  consistency, loss_on="all").
+- Base transformer (MoMask): a cosine-scheduled share of the real tokens is masked (`random_mask`),
+  BERT-corrupted (`bert_corrupt`: 10 % random codes, then 88 % of the rest [MASK]), and predicted;
+  cross-entropy on the masked positions (`masked_lm_loss`, loss_on="masked"), or on all real positions (the
+  Logits Regularizer's logits consistency, loss_on="all").
 - Residual transformer: one residual layer q per sample, biased to low q (`q_schedule`), predicted in one pass
   from the sum of the embeddings of layers < q.
 """
@@ -114,9 +114,9 @@ def masked_transformer_loss(
     generator: torch.Generator | None = None,
     network: nn.Module | None = None,
 ) -> LossOutput:
-    """The training loss of the base transformer on layer-0 ids (B, N) with (B,) token lengths: mask and corrupt
-    (`prepare_masked_inputs`), predict, cross-entropy (`masked_lm_loss`). `network` runs the forward pass (the
-    model itself, or the model wrapped for data parallelism)."""
+    """The training loss of the base transformer on layer-0 ids (B, N) with (B,) token lengths: mask and
+    corrupt (`prepare_masked_inputs`), predict, cross-entropy (`masked_lm_loss`). `network` runs the forward
+    pass (the model itself, or the model wrapped for data parallelism)."""
     inputs = prepare_masked_inputs(model, ids, lengths, generator=generator)
     logits = (network or model)(inputs.input_ids, cond, lengths)  # (B, N, K)
     return masked_lm_loss(

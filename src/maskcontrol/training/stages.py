@@ -1,7 +1,7 @@
 """The training stages as `TrainingTask`s for `loop.fit`: tokenizer, transformer, residual, control.
 
-Each stage adds its component to one model folder (the layout is `models.checkpoint`'s) and reads the components
-trained before it from the same folder. The losses are `training.losses`'.
+Each stage adds its component to one model folder (the layout is `models.checkpoint`'s) and reads the
+components trained before it from the same folder. The losses are `training.losses`'.
 """
 
 from __future__ import annotations
@@ -101,9 +101,9 @@ class _TextStage:
         return self.text.encode(list(captions)).to(device)  # (B, C)
 
     def codes(self, batch: dict, device: torch.device) -> tuple[Tensor, Tensor]:
-        """Token ids (B, N, Q) of a batch's crops with -1 at pads (N = the padded frames / 4), and token lengths
-        (B,), from the token cache of the batch's split (training batches hold train records, validation ones
-        val records)."""
+        """Token ids (B, N, Q) of a batch's crops with -1 at pads (N = the padded frames / 4), and token
+        lengths (B,), from the token cache of the batch's split (training batches hold train records,
+        validation ones val records)."""
         split = "val" if batch.get("split") == "val" else "train"
         num_tokens = batch["features"].shape[1] // sk.UNIT_LENGTH
         codes, tokens = self.tokens[split].codes(batch["record"], batch["start"], batch["length"], num_tokens)
@@ -222,7 +222,8 @@ class ResidualStage(_TokenModelStage):
         super().__init__(data_dir, model_dir)
         if config.num_quantizers != self.tokenizer.num_quantizers:
             raise InputError(
-                f"residual num_quantizers {config.num_quantizers} != tokenizer's {self.tokenizer.num_quantizers}"
+                f"residual num_quantizers {config.num_quantizers} != "
+                f"tokenizer's {self.tokenizer.num_quantizers}"
             )
         self.config = config
         self.module = ResidualTransformer(config)

@@ -1,11 +1,11 @@
 """Token ids of a dataset split under a frozen tokenizer, encoded once instead of in every training batch.
 
-The transformer, residual and control stages train on the token ids of (cropped) dataset motions. A crop starts
-at any frame, so every clip is encoded in its four phases (frames 0.., 1.., 2.., 3.. onward): a crop starting at
-frame s = 4 k + p of `length` frames takes tokens k .. k + length / 4 of phase p. (A crop's tokens then see the
-clip around the crop, where encoding the crop alone sees zero padding: the edge tokens may differ, the rest are
-the same.) The cache lives beside the training state, keyed by a fingerprint of the tokenizer's weights, the
-normaliser and the clips, and is rebuilt when any of them changes.
+The transformer, residual and control stages train on the token ids of (cropped) dataset motions. A crop
+starts at any frame, so every clip is encoded in its four phases (frames 0.., 1.., 2.., 3.. onward): a crop
+starting at frame s = 4 k + p of `length` frames takes tokens k .. k + length / 4 of phase p. (A crop's tokens
+then see the clip around the crop, where encoding the crop alone sees zero padding: the edge tokens may
+differ, the rest are the same.) The cache lives beside the training state, keyed by a fingerprint of the
+tokenizer's weights, the normaliser and the clips, and is rebuilt when any of them changes.
 """
 
 from __future__ import annotations
@@ -92,8 +92,8 @@ class TokenCache:
     def codes(
         self, records: Tensor, starts: Tensor, lengths: Tensor, num_tokens: int
     ) -> tuple[Tensor, Tensor]:
-        """Token ids (B, num_tokens, Q) long, -1 at pads, of crops (record index, start frame, length in frames,
-        a multiple of 4) and their token lengths (B,)."""
+        """Token ids (B, num_tokens, Q) long, -1 at pads, of crops (record index, start frame, length in
+        frames, a multiple of 4) and their token lengths (B,)."""
         tokens = lengths // sk.UNIT_LENGTH  # (B,)
         quantizers = self.phases[0][0].shape[1]
         out = torch.full((len(records), num_tokens, quantizers), -1, dtype=torch.long)
