@@ -3,7 +3,8 @@
 # usage: scripts/train_small.sh DATA_DIR MODEL_DIR [steps multiplier, default 1] [INIT_MODEL_DIR]
 #   DATA_DIR is re-created from its seed when it is missing (DATA_N clips, DATA_SEED; default 20000 / 11).
 #   INIT_MODEL_DIR (e.g. src/maskcontrol/pretrained/default): start each stage from that model's component
-#   (fine-tuning) instead of random weights; its normaliser is kept so the weights stay valid.
+#   (fine-tuning) instead of random weights; its normaliser is kept so the weights stay valid, and the
+#   components the run does not train are copied from it.
 #   STAGES="transformer control" limits the stages (default: all five, in order).
 #   Every stage checkpoints atomically every 250 steps and resumes from its last checkpoint when run again, so
 #   the campaign survives being killed: run the same command again.
@@ -19,6 +20,13 @@ if [ ! -f "$DATA/train.txt" ]; then
 fi
 mkdir -p "$MODEL"
 if [ -n "$INIT" ] && [ ! -f "$MODEL/normalizer.npy" ]; then cp "$INIT/normalizer.npy" "$INIT/pipeline.json" "$MODEL/"; fi
+# The components this run does not train come from INIT (a stage reads the ones trained before it).
+for component in tokenizer transformer residual control evaluator; do
+  case " $STAGES " in *" $component "*) continue ;; esac
+  if [ -n "$INIT" ] && [ -d "$INIT/$component" ] && [ ! -d "$MODEL/$component" ]; then
+    cp -r "$INIT/$component" "$MODEL/$component"
+  fi
+done
 run() {  # stage steps batch [extra args]
   local stage=$1 n; n=$(steps "$2"); shift 2
   case " $STAGES " in *" $stage "*) ;; *) return 0 ;; esac
