@@ -51,12 +51,14 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from maskcontrol.data.dataset import load_normalizer, read_split
 from maskcontrol.data.synth.writer import synthesize_clip
 from maskcontrol.errors import InputError
 from maskcontrol.eval.metrics import control_errors
 from maskcontrol.files import atomic_write
 from maskcontrol.generation import generate as generation
 from maskcontrol.generation.generate import MotionModels, generate_motion
+from maskcontrol.generation.pipeline import MaskControlPipeline, default_model_dir
 from maskcontrol.generation.schedule import (
     SCHEDULES,
     LatentOptimization,
@@ -65,7 +67,12 @@ from maskcontrol.generation.schedule import (
 )
 from maskcontrol.generation.targets import ControlTensors
 from maskcontrol.generation.unmasking import SamplingConfig
+from maskcontrol.models.config import preset
+from maskcontrol.models.control_branch import ControlBranch, ControlConfig
+from maskcontrol.models.tokenizer import MotionTokenizer
+from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
 from maskcontrol.motion import skeleton as sk
+from maskcontrol.motion.features import features_to_joints, humanml3d_normalizer
 
 BENCH_FORMAT = 1
 DEFAULT_CASES = ("sparse_pelvis", "dense_pelvis", "multi_joint")
@@ -206,8 +213,6 @@ def data_samples(
     """`count` samples from a HumanML3D-layout folder's split: clips of at least `length` frames, cropped to
     their first `length` frames (length None: each clip's own length, up to 196, rounded down to a multiple
     of 4)."""
-    from maskcontrol.data.dataset import read_split
-    from maskcontrol.motion.features import features_to_joints
 
     records = [r for r in read_split(Path(data_dir), split) if "@" not in r.name]  # whole clips
     long_enough = [r for r in records if length is None or len(r.features) >= length]
@@ -247,12 +252,6 @@ def synthetic_samples(
 
 def random_pipeline(preset_name: str, *, seed: int = 0, normalizer=None, device: str | torch.device = "cpu"):
     """A randomly initialised pipeline of a size preset (with a control branch), for timing only."""
-    from maskcontrol.generation.pipeline import MaskControlPipeline
-    from maskcontrol.models.config import preset
-    from maskcontrol.models.control_branch import ControlBranch, ControlConfig
-    from maskcontrol.models.tokenizer import MotionTokenizer
-    from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
-    from maskcontrol.motion.features import humanml3d_normalizer
 
     try:
         config = preset(preset_name)
@@ -965,7 +964,6 @@ def bench(
 ) -> dict:
     """Load (or build) the model and the samples, run the benchmark, write JSON and Markdown; return the
     result."""
-    from maskcontrol.generation.pipeline import MaskControlPipeline, default_model_dir
 
     if samples < 1 or batch_repeats < 1:
         raise InputError("samples and batch repeats must be positive")
@@ -983,8 +981,6 @@ def bench(
     if preset_name is not None:
         normalizer = None
         if data_dir is not None:
-            from maskcontrol.data.dataset import load_normalizer
-
             normalizer = load_normalizer(Path(data_dir))
         pipe = random_pipeline(preset_name, seed=seed, normalizer=normalizer, device=device)
         info = {"source": f"preset {preset_name}", "preset": preset_name, "random_weights": True}
