@@ -364,9 +364,15 @@ def test_loop_on_the_tiny_model(tiny_pipeline, dataset_dir, tiny_evaluator, tmp_
     assert set(hsi.row("MaskControl").values) == {
         "foot_skating",
         "max_acceleration",
+        "bone_length_deviation",
         "constraint_error",
         "unsuccessful_rate",
     }
+    # The rig solve runs by default: rigid bones; the decoder's motion without it is not rigid.
+    assert hsi.row("MaskControl").values["bone_length_deviation"][0] < 1e-4
+    raw = evaluate(tiny_pipeline, square, None, schedule="none", finish=False, progress=False)
+    assert raw.row("MaskControl").values["bone_length_deviation"][0] > 1e-3
+    assert raw.settings["finish"] is False and hsi.settings["finish"] is True
 
 
 def test_logits_optimisation_lowers_the_control_error(tiny_pipeline, dataset_dir):

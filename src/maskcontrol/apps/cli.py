@@ -153,6 +153,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         limit=args.limit,
         batch_size=args.batch_size,
         schedule=args.schedule,
+        finish=not args.no_finish,
         seed=args.seed,
         split=args.split,
         out=args.out,
@@ -406,6 +407,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--glove", default=None, help="GloVe folder (our_vab_*) for the official evaluator")
     p.add_argument("--multimodality", action="store_true", help="also compute multimodality (expensive)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--no-finish", action="store_true", help="measure the decoder's motion, without the rig solve"
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", default=None, help="torch CPU threads (default: torch's)")
     p.set_defaults(handler=cmd_evaluate)

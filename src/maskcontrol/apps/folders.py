@@ -41,6 +41,7 @@ from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.bvh import UNIT_SCALE, Units, format_bvh, resample_joints
 from maskcontrol.motion.features import joints_to_features
 from maskcontrol.motion.io import load_motion
+from maskcontrol.motion.quality import bone_length_deviation
 from maskcontrol.motion.render import plot_top_view, render_animation
 from maskcontrol.motion.rig import Rig, load_rig, rig_bvh_text, write_rig_npz
 
@@ -126,11 +127,6 @@ def unmet_targets(joints: np.ndarray, signal: ControlSignal | None) -> dict:
     return {"count": int(len(frames)), "threshold_cm": UNMET_TARGET_CM, "targets": listed}
 
 
-def bone_length_deviation(joints: np.ndarray) -> float:
-    """Largest standard deviation over the frames of any bone's length (m): 0 for a rigid skeleton."""
-    return float(sk.bone_lengths(np.asarray(joints, dtype=np.float64))[:, 1:].std(0).max())
-
-
 def write_motion_folder(
     out_dir: Path,
     sample: MotionSample,
@@ -190,7 +186,7 @@ def write_motion_folder(
         "rig_solve": rig_motion is not None,
         "skeleton": None if rig_motion is None else list(rig_motion.rig.names),
         "bvh": {"fps": bvh.fps, "units": bvh.units, "rotation_order": bvh.rotation_order},
-        "bone_length_deviation_m": round(bone_length_deviation(joints), 6),
+        "bone_length_deviation_m": round(bone_length_deviation(joints[None]), 6),
         "control_error": control_report(joints, signal),
     }
     if signal is not None:

@@ -19,6 +19,8 @@ from maskcontrol.errors import InputError
 from maskcontrol.generation.control import ControlSignal, stack_controls
 from maskcontrol.generation.generate import generate_motion
 from maskcontrol.generation.targets import ControlTensors
+from maskcontrol.motion.features import joints_to_features
+from maskcontrol.motion.rig import canonical_rig
 
 __all__ = [
     "GeneratedBatch",
@@ -40,6 +42,7 @@ class GenerationRequest:
     schedule: str
     use_control_branch: bool
     seed: int
+    finish: bool = True  # the rig solve (the pipeline's default); False: the decoder's motion
     # Ground truth of the batch: (B, 196, 263) raw features, (B, 196, 22, 3) joints (None for prompt sources).
     # Only oracle generators (tests, `ground_truth_generator`) may read it; the pipeline ignores it.
     reference_features: np.ndarray | None = None
@@ -59,7 +62,8 @@ MotionGenerator = Callable[[GenerationRequest], Any]  # returns anything with .f
 
 class PipelineGenerator:
     """Generation with a `MaskControlPipeline` through `generate.generate_motion` (the pipeline's own path;
-    called directly because evaluation lengths may be as short as 36 frames, which `__call__` refuses)."""
+    called directly because evaluation lengths may be as short as 36 frames, which `__call__` refuses), with
+    the rig solve on the canonical rig when the request asks (then the features are the finished joints')."""
 
     def __init__(self, pipeline, sampling=None) -> None:
         self.pipeline = pipeline
@@ -83,9 +87,18 @@ class PipelineGenerator:
             sampling=self.sampling,
             schedule=request.schedule,
             use_control_branch=request.use_control_branch,
+            rig=canonical_rig() if request.finish else None,
             generator=generator,
         )
-        return GeneratedBatch(result.features.cpu().numpy(), result.joints.cpu().numpy())
+        joints = result.joints.cpu().numpy()
+        if not request.finish:
+            return GeneratedBatch(result.features.cpu().numpy(), joints)
+        # The evaluator reads features: those of the finished joints, as the files hold them.
+        features = np.zeros_like(result.features.cpu().numpy())
+        for i, length in enumerate(request.lengths):
+            computed = joints_to_features(joints[i, :length])[0]  # (length - 1, 263)
+            features[i, : length - 1], features[i, length - 1] = computed, computed[-1]
+        return GeneratedBatch(features, joints)
 
 
 def ground_truth_generator(request: GenerationRequest) -> GeneratedBatch:

@@ -97,6 +97,7 @@ def evaluate(
     seed: int = 0,
     density: str | None = None,
     schedule: str = "fast",
+    finish: bool = True,
     evaluator: Evaluator | None = None,
     vectorizer: WordVectorizer | None = None,
     generator: MotionGenerator | None = None,
@@ -116,6 +117,7 @@ def evaluate(
         seed: base seed: dataset crops/captions, masks, generation and diversity draws derive from it.
         density: override the protocol's density (control protocols only).
         schedule: logits-optimisation schedule "fast" | "paper" | "none" (variants may fix their own).
+        finish: the rig solve of every generated motion (the default path); False measures the decoder's.
         evaluator: an `evaluator.Evaluator` (its own normaliser); None skips FID / R-precision / MM-Dist /
             Diversity. vectorizer: its word vectors (default `MiniLMWordVectorizer`).
         generator: request -> (features, joints); default `PipelineGenerator(pipeline)`.
@@ -225,6 +227,7 @@ def evaluate(
                     schedule=variant.schedule or schedule,
                     use_control_branch=variant.use_control_branch,
                     seed=generation_seed,
+                    finish=finish,
                     reference_features=batch.features,
                     reference_joints=batch.joints,
                 )
@@ -294,6 +297,7 @@ def evaluate(
         "seed": seed,
         "density": protocol.density,
         "schedule": schedule,
+        "finish": finish,
         "variants": [asdict(v) for v in protocol.variants],
         "r_precision_batch": min(R_PRECISION_BATCH, len(lengths_all)),
         "foot_skating": "trimmed to each length (ProgMoGen), 0.05 m height, 0.5 m/s, 5-frame window",
@@ -402,6 +406,7 @@ def run_evaluation(
     limit=None,
     batch_size=32,
     schedule: str = "fast",
+    finish: bool = True,
     seed=0,
     split: str = "test",
     out: str | os.PathLike | None = None,
@@ -443,6 +448,7 @@ def run_evaluation(
         batch_size=batch_size,
         seed=seed,
         schedule=schedule,
+        finish=finish,
         evaluator=evaluator,
         vectorizer=vectorizer,
         multimodality=multimodality,

@@ -28,7 +28,7 @@ from maskcontrol.errors import InputError, one_line
 from maskcontrol.eval import metrics as M
 from maskcontrol.eval.evaluator import Evaluator
 from maskcontrol.eval.word_vectors import WordVectorizer, encode_captions
-from maskcontrol.motion.quality import foot_skating_ratio
+from maskcontrol.motion.quality import bone_length_deviation, foot_skating_ratio
 
 __all__ = [
     "MULTIMODALITY_PAIRS",
@@ -157,6 +157,7 @@ def row_metrics(
     if "quality" in groups:
         out["foot_skating"] = foot_skating_ratio(joints, lengths)
         out["max_acceleration"] = M.max_acceleration(joints, lengths)
+        out["bone_length_deviation"] = bone_length_deviation(joints, lengths)
     if "control" in groups and masks is not None:
         out.update(M.control_errors(joints, gt_joints, masks, lengths))
     if "hsi" in groups and samples.hsi_error:

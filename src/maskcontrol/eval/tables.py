@@ -75,7 +75,7 @@ METRIC_UNITS: dict[str, str] = {
     "multimodality": "evaluator units", "foot_skating": "fraction of frame pairs",
     "max_acceleration": "m/frame^2", "traj_fail_50cm": "fraction", "loc_fail_50cm": "fraction",
     "avg_err": "m", "traj_fail_20cm": "fraction", "loc_fail_20cm": "fraction", "constraint_error": "m",
-    "unsuccessful_rate": "fraction",
+    "unsuccessful_rate": "fraction", "bone_length_deviation": "m",
 }
 # fmt: on
 

@@ -1,4 +1,5 @@
-"""Motion quality measures shared by the data statistics, the evaluation and the rig solve: foot skating.
+"""Motion quality measures shared by the data statistics, the evaluation and the output reports: foot skating
+and bone-length deviation.
 
 Inputs are numpy arrays or torch tensors of joints (B, T, 22, 3) in metres, Y up, floor at y = 0, converted to
 float64 numpy; `lengths` (B,) gives each motion's real frames (default: all T).
@@ -103,3 +104,18 @@ def foot_skating_ratio(joints: ArrayLike, lengths: ArrayLike | list | None = Non
     """Mean over samples of `foot_skating_ratios` (same arguments: the keyword `options` are its fps,
     height, speed, window and trim_to_length)."""
     return float(foot_skating_ratios(joints, lengths, **options).mean())
+
+
+def bone_length_deviations(joints: ArrayLike, lengths: ArrayLike | list | None = None) -> np.ndarray:
+    """Per-sample bone-length deviation (B,) of joints (B, T, 22, 3): the largest standard deviation over a
+    motion's frames of any bone's length, metres (0 for a rigid skeleton)."""
+    x = as_joints(joints, "joints")
+    b, t = x.shape[:2]
+    n = as_lengths(lengths, b, t)
+    bones = np.linalg.norm(x[:, :, 1:] - x[:, :, list(sk.PARENTS[1:])], axis=-1)  # (B, T, 21)
+    return np.array([bones[i, : n[i]].std(0).max() for i in range(b)])
+
+
+def bone_length_deviation(joints: ArrayLike, lengths: ArrayLike | list | None = None) -> float:
+    """Mean over samples of `bone_length_deviations`."""
+    return float(bone_length_deviations(joints, lengths).mean())
