@@ -46,7 +46,7 @@ def test_imports_point_down_the_layers():
     wrong = []
     for _, relative, name, tree in modules():
         own = layer_of(name)
-        for module, names, node in imported(tree):
+        for module, _names, node in imported(tree):
             target = layer_of(module)
             if target in ROOT_UTILITIES or target == own or own in ROOT_UTILITIES | {"__main__"}:
                 continue
