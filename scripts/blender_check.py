@@ -1,4 +1,4 @@
-"""Import a motion.bvh into Blender headless and print the controlled joints' world positions against the targets.
+"""Import a motion.bvh into Blender headless; print the controlled joints' world positions and the targets.
 
     blender -b --factory-startup -P scripts/blender_check.py -- OUT_FOLDER [CONTROL.json]
 
@@ -27,13 +27,21 @@ def _open_without_u(file, mode="r", *args, **kwargs):
 builtins.open = _open_without_u
 
 # Our joint names -> the SMPL names motion.bvh uses (and Mixamo names for a --skeleton rig).
-SMPL = {
-    "pelvis": "Pelvis", "left_hip": "L_Hip", "right_hip": "R_Hip", "spine1": "Spine1", "left_knee": "L_Knee",
-    "right_knee": "R_Knee", "spine2": "Spine2", "left_ankle": "L_Ankle", "right_ankle": "R_Ankle",
-    "spine3": "Spine3", "left_foot": "L_Foot", "right_foot": "R_Foot", "neck": "Neck", "left_collar": "L_Collar",
-    "right_collar": "R_Collar", "head": "Head", "left_shoulder": "L_Shoulder", "right_shoulder": "R_Shoulder",
-    "left_elbow": "L_Elbow", "right_elbow": "R_Elbow", "left_wrist": "L_Wrist", "right_wrist": "R_Wrist",
-}  # fmt: skip
+OURS = (
+    "pelvis left_hip right_hip spine1 left_knee right_knee spine2 left_ankle right_ankle spine3 left_foot "
+    "right_foot neck left_collar right_collar head left_shoulder right_shoulder left_elbow right_elbow "
+    "left_wrist right_wrist"
+).split()
+SMPL = dict(
+    zip(
+        OURS,
+        (
+            "Pelvis L_Hip R_Hip Spine1 L_Knee R_Knee Spine2 L_Ankle R_Ankle Spine3 L_Foot R_Foot Neck L_Collar R_Collar "
+            "Head L_Shoulder R_Shoulder L_Elbow R_Elbow L_Wrist R_Wrist"
+        ).split(),
+        strict=True,
+    )
+)
 
 
 def targets_of(control: Path) -> list[tuple[str, int, tuple[float, float, float]]]:
@@ -41,7 +49,8 @@ def targets_of(control: Path) -> list[tuple[str, int, tuple[float, float, float]
     out = []
     for target in spec["targets"]:
         if "frames" in target:
-            out += [(target["joint"], f, tuple(p)) for f, p in zip(target["frames"], target["positions"])]
+            pairs = zip(target["frames"], target["positions"], strict=True)
+            out += [(target["joint"], f, tuple(p)) for f, p in pairs]
         else:
             out.append((target["joint"], target["frame"], tuple(target["position"])))
     return out
@@ -56,8 +65,12 @@ def main() -> None:
     bpy.ops.object.select_all(action="SELECT")
     bpy.ops.object.delete()
     bpy.ops.import_anim.bvh(
-        filepath=str(folder / "motion.bvh"), axis_forward="-Z", axis_up="Y", update_scene_fps=True,
-        update_scene_duration=True, use_fps_scale=False,
+        filepath=str(folder / "motion.bvh"),
+        axis_forward="-Z",
+        axis_up="Y",
+        update_scene_fps=True,
+        update_scene_duration=True,
+        use_fps_scale=False,
     )
     armature = next(o for o in bpy.context.scene.objects if o.type == "ARMATURE")
     scene = bpy.context.scene
@@ -70,11 +83,15 @@ def main() -> None:
         ours = (head.x, head.z, -head.y)
         error = math.dist(ours, target)
         errors.append(error)
-        print(f"{joint:>12} frame {frame:3d}: blender {tuple(round(v, 4) for v in ours)} "
-              f"target {tuple(round(v, 4) for v in target)} error {error * 100:.2f} cm")
-    print(f"{len(errors)} targets: mean {sum(errors) / len(errors) * 100:.2f} cm, max {max(errors) * 100:.2f} cm; "
-          f"report.json (joints.npy): mean {report['control_error']['mean_cm']:.2f} cm, "
-          f"max {report['control_error']['max_cm']:.2f} cm")
+        print(
+            f"{joint:>12} frame {frame:3d}: blender {tuple(round(v, 4) for v in ours)} "
+            f"target {tuple(round(v, 4) for v in target)} error {error * 100:.2f} cm"
+        )
+    mean, worst = sum(errors) / len(errors) * 100, max(errors) * 100
+    print(
+        f"{len(errors)} targets: mean {mean:.2f} cm, max {worst:.2f} cm; report.json (joints.npy): "
+        f"mean {report['control_error']['mean_cm']:.2f} cm, max {report['control_error']['max_cm']:.2f} cm"
+    )
 
 
 main()
