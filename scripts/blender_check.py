@@ -32,16 +32,11 @@ OURS = (
     "right_foot neck left_collar right_collar head left_shoulder right_shoulder left_elbow right_elbow "
     "left_wrist right_wrist"
 ).split()
-SMPL = dict(
-    zip(
-        OURS,
-        (
-            "Pelvis L_Hip R_Hip Spine1 L_Knee R_Knee Spine2 L_Ankle R_Ankle Spine3 L_Foot R_Foot Neck L_Collar R_Collar "
-            "Head L_Shoulder R_Shoulder L_Elbow R_Elbow L_Wrist R_Wrist"
-        ).split(),
-        strict=True,
-    )
-)
+SMPL_NAMES = (
+    "Pelvis L_Hip R_Hip Spine1 L_Knee R_Knee Spine2 L_Ankle R_Ankle Spine3 L_Foot R_Foot Neck L_Collar "
+    "R_Collar Head L_Shoulder R_Shoulder L_Elbow R_Elbow L_Wrist R_Wrist"
+).split()
+SMPL = dict(zip(OURS, SMPL_NAMES, strict=True))
 
 
 def targets_of(control: Path) -> list[tuple[str, int, tuple[float, float, float]]]:
