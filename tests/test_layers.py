@@ -100,3 +100,20 @@ def test_no_import_cycles():
     for name in sorted(graph):
         if name not in state:
             visit(name, [name])
+
+
+def test_public_api_is_importable_and_lazy():
+    import subprocess
+    import sys
+
+    import maskcontrol
+
+    assert maskcontrol.MaskControlPipeline.__name__ == "MaskControlPipeline"
+    assert callable(maskcontrol.load_control)
+    assert set(maskcontrol.__all__) >= {"MaskControlPipeline", "InputError"}
+    code = (
+        "import sys, maskcontrol; from maskcontrol.apps.cli import build_parser; build_parser(); "
+        "print('torch' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"  # `import maskcontrol` and the CLI's parser load no torch
