@@ -8,6 +8,7 @@ The data set is a small HumanML3D-layout folder cut from the real clip examples/
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -219,11 +220,17 @@ def test_resume_in_a_new_task_is_bit_identical(stage, trained_tokenizer, data_di
 # ------------------------------------------------------------------------------------------- subprocesses
 
 
-def cli_train(data_dir: Path, model_dir: Path, *extra: str) -> list[str]:
-    """Arguments of `maskcontrol train tokenizer` on the test data (tiny preset, CPU)."""
+STAGES = ("tokenizer", "transformer", "residual", "control", "evaluator")
+# What a stage reads from its model folder (trained before it).
+NEEDS = {"tokenizer": (), "transformer": ("tokenizer",), "residual": ("tokenizer",),
+         "control": ("tokenizer", "transformer"), "evaluator": ()}  # fmt: skip
+
+
+def cli_train(data_dir: Path, model_dir: Path, *extra: str, stage: str = "tokenizer") -> list[str]:
+    """Arguments of `maskcontrol train STAGE` on the test data (tiny preset, CPU)."""
     return [
         "train",
-        "tokenizer",
+        stage,
         "--data",
         str(data_dir),
         "--model",
@@ -251,20 +258,45 @@ def subprocess_env(**extra: str) -> dict[str, str]:
     return {**env, **SUBPROCESS_ENV, **extra}
 
 
-def test_cli_resume_after_kill_9_is_bit_identical(data_dir, tmp_path):
-    """`maskcontrol train` killed with SIGKILL after its first checkpoint, then run again with --resume, ends
-    with the same weights as an uninterrupted run (the same CLI code, in this process, on one thread too)."""
+@pytest.fixture(scope="session")
+def base_model_dir(tmp_path_factory, data_dir) -> Path:
+    """A tiny model folder with a briefly trained tokenizer and transformer (what later stages read)."""
+    root = tmp_path_factory.mktemp("base_model")
+    for stage in ("tokenizer", "transformer"):
+        assert cli_main(cli_train(data_dir, root, "--steps", "4", stage=stage)) == 0
+    return root
+
+
+def model_folder(base: Path, target: Path, stage: str) -> Path:
+    """A model folder for training `stage`: the base's pipeline files and the components the stage reads."""
+    target.mkdir(parents=True)
+    if NEEDS[stage]:
+        for name in ("pipeline.json", "normalizer.npy"):
+            shutil.copy(base / name, target / name)
+        for component in NEEDS[stage]:
+            shutil.copytree(base / component, target / component)
+    return target
+
+
+@pytest.mark.parametrize("stage", STAGES)
+def test_cli_resume_after_kill_9_is_bit_identical(data_dir, base_model_dir, tmp_path, stage):
+    """`maskcontrol train STAGE` killed with SIGKILL after its first checkpoint, then run again with --resume,
+    ends with the same weights as an uninterrupted run (the same CLI code, in this process, on one thread)."""
     steps = ["--steps", "30", "--save-every", "5", "--warmup", "20"]  # a resume inside the warm-up
-    python = [sys.executable, "-m", "maskcontrol.apps.cli"]
+    python = [sys.executable, "-m", "maskcontrol"]
+    run, ref = (
+        model_folder(base_model_dir, tmp_path / "run", stage),
+        model_folder(base_model_dir, tmp_path / "ref", stage),
+    )
     log = tmp_path / "victim.log"
     with log.open("wb") as sink:
         victim = subprocess.Popen(
-            [*python, *cli_train(data_dir, tmp_path / "run", *steps)],
+            [*python, *cli_train(data_dir, run, *steps, stage=stage)],
             env=subprocess_env(),
             stdout=sink,
             stderr=subprocess.STDOUT,
         )
-    state_file = training_state_path(tmp_path / "run" / "tokenizer")
+    state_file = training_state_path(run / stage)
     deadline = time.monotonic() + 120
     while not state_file.exists():
         if victim.poll() is not None:
@@ -279,20 +311,20 @@ def test_cli_resume_after_kill_9_is_bit_identical(data_dir, tmp_path):
     assert 5 <= killed_at < 30 and killed_at % 5 == 0
 
     resumed = subprocess.Popen(
-        [*python, *cli_train(data_dir, tmp_path / "run", *steps, "--resume")],
+        [*python, *cli_train(data_dir, run, *steps, "--resume", stage=stage)],
         env=subprocess_env(),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )
     try:
-        assert cli_main(cli_train(data_dir, tmp_path / "ref", *steps)) == 0  # meanwhile: the reference
+        assert cli_main(cli_train(data_dir, ref, *steps, stage=stage)) == 0  # meanwhile: the reference
     finally:
         _, err = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, err.decode()[-2000:]
     assert torch.load(state_file, weights_only=True)["step"] == 30
     assert_same_state(
-        safetensors.torch.load_file(tmp_path / "ref" / "tokenizer" / "model.safetensors"),
-        safetensors.torch.load_file(tmp_path / "run" / "tokenizer" / "model.safetensors"),
+        safetensors.torch.load_file(ref / stage / "model.safetensors"),
+        safetensors.torch.load_file(run / stage / "model.safetensors"),
     )
 
 
@@ -302,11 +334,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_torchrun_two_processes_end_identical(data_dir, tmp_path):
-    """2-process DDP (gloo): parameters and buffers (EMA codebooks, counts, sums) equal on both ranks.
+@pytest.mark.parametrize("stage", STAGES)
+def test_torchrun_two_processes_end_identical(data_dir, base_model_dir, tmp_path, stage):
+    """2-process DDP (gloo): parameters and buffers equal on both ranks, for every stage.
 
-    8 steps see the first-batch codebook init, dead-code resets and ranks drawing different quantize-dropout
-    depths (rank 0's is used), so each of the tokenizer's synchronisations is exercised."""
+    For the tokenizer, 8 steps see the first-batch codebook init, dead-code resets and ranks drawing
+    different quantize-dropout depths (rank 0's is used), so each of its synchronisations (EMA codebooks,
+    counts, sums) is exercised."""
+    model = model_folder(base_model_dir, tmp_path / "m", stage)
     dump = tmp_path / "ranks"
     torchrun = Path(sys.executable).with_name("torchrun")
     launcher = [str(torchrun)] if torchrun.is_file() else [sys.executable, "-m", "torch.distributed.run"]
@@ -319,8 +354,8 @@ def test_torchrun_two_processes_end_identical(data_dir, tmp_path):
         "--master_port",
         str(free_port()),
         "-m",
-        "maskcontrol.apps.cli",
-        *cli_train(data_dir, tmp_path / "m", "--steps", "8", "--save-every", "4", "--warmup", "2"),
+        "maskcontrol",
+        *cli_train(data_dir, model, "--steps", "8", "--save-every", "4", "--warmup", "2", stage=stage),
     ]
     done = subprocess.run(
         command, env=subprocess_env(**{DUMP_RANK_STATE_ENV: str(dump)}), capture_output=True, timeout=180
@@ -329,9 +364,10 @@ def test_torchrun_two_processes_end_identical(data_dir, tmp_path):
     rank0 = safetensors.torch.load_file(dump / "rank0.safetensors")
     rank1 = safetensors.torch.load_file(dump / "rank1.safetensors")
     assert_same_state(rank0, rank1)
-    assert any("code_count" in k for k in rank0) and any("codebook" in k for k in rank0)
-    assert_same_state(rank0, safetensors.torch.load_file(tmp_path / "m" / "tokenizer" / "model.safetensors"))
-    assert torch.load(training_state_path(tmp_path / "m" / "tokenizer"), weights_only=True)["step"] == 8
+    if stage == "tokenizer":
+        assert any("code_count" in k for k in rank0) and any("codebook" in k for k in rank0)
+    assert_same_state(rank0, safetensors.torch.load_file(model / stage / "model.safetensors"))
+    assert torch.load(training_state_path(model / stage), weights_only=True)["step"] == 8
 
 
 def test_token_cache_gives_the_tokens_of_the_crops(tiny_pipeline, real_features, tmp_path):
