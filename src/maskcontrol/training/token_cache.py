@@ -69,10 +69,13 @@ class TokenCache:
         phases: list[list[Tensor]] = []
         with torch.no_grad():
             for phase in range(sk.UNIT_LENGTH):
-                clips = [normalizer.normalize(r.features[phase:]).astype(np.float32) for r in records]
                 encoded: list[Tensor] = []
-                for start in range(0, len(clips), ENCODE_BATCH):
-                    chunk = clips[start : start + ENCODE_BATCH]
+                for start in range(0, len(records), ENCODE_BATCH):
+                    # Normalised a batch at a time: a split's clips at once would double its memory.
+                    chunk = [
+                        normalizer.normalize(r.features[phase:]).astype(np.float32)
+                        for r in records[start : start + ENCODE_BATCH]
+                    ]
                     frames = max(len(c) for c in chunk) // sk.UNIT_LENGTH * sk.UNIT_LENGTH
                     batch = torch.zeros(len(chunk), frames, chunk[0].shape[1])
                     for i, clip in enumerate(chunk):
