@@ -60,6 +60,7 @@ def check_folder(folder, *, prefix="") -> dict:
     )
     assert float(motion["fps"]) == sk.FPS and list(motion["parents"]) == list(sk.PARENTS)
     assert "Branch" not in (folder / f"{prefix}motion.bvh").read_text()  # one rotation per joint
+    assert (folder / f"{prefix}motion.glb").read_bytes()[:4] == b"glTF"
     return json.loads((folder / f"{prefix}report.json").read_text())
 
 

@@ -40,6 +40,7 @@ from maskcontrol.generation.timeline import (
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.bvh import UNIT_SCALE, Units, format_bvh, resample_joints
 from maskcontrol.motion.features import joints_to_features
+from maskcontrol.motion.gltf import write_rig_glb
 from maskcontrol.motion.io import load_motion
 from maskcontrol.motion.quality import bone_length_deviation
 from maskcontrol.motion.render import plot_top_view, render_animation
@@ -173,6 +174,7 @@ def write_motion_folder(
         if targets is not None:
             extra["targets"] = targets.astype(np.float32)  # (T, 22, 3), NaN where free
         write_rig_npz(path_of("motion.npz"), rig_motion, contacts=sample.contacts, extra=extra)
+        write_rig_glb(path_of("motion.glb"), rig_motion)
     if video:
         render_animation(
             joints, path_of("motion.mp4"), title=title, targets=targets, obstacles=obstacles, regions=regions
