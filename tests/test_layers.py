@@ -15,7 +15,7 @@ MAY_IMPORT = {
     "eval": {"motion", "data", "models", "generation", "training"},
     "apps": {"motion", "data", "models", "generation", "training", "eval"},
 }
-ROOT_UTILITIES = {"errors", "files", "padding"}
+ROOT_UTILITIES = {"errors", "files", "padding", "progress"}
 LAZY_IMPORTS_ALLOWED = {"apps/cli.py"}  # the CLI imports each command's code when it runs (start-up time)
 
 

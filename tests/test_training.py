@@ -103,7 +103,7 @@ def train(task, out_dir: Path, steps: int, *, resume: bool = False, **overrides)
         out_dir,
         resume=resume,
         distributed=CPU,
-        progress=lambda step, total, logged: losses.append(logged["loss"]),
+        on_log=lambda step, total, logged: losses.append(logged["loss"]),
     )
     return losses
 
@@ -206,7 +206,7 @@ def test_resume_in_a_new_task_is_bit_identical(stage, trained_tokenizer, data_di
     reference = new_task("a", seed=0)
     fit(reference, config, tmp_path / "a" / stage, distributed=CPU)
     with pytest.raises(Interrupt):
-        fit(new_task("b", seed=0), config, tmp_path / "b" / stage, distributed=CPU, progress=crash)
+        fit(new_task("b", seed=0), config, tmp_path / "b" / stage, distributed=CPU, on_log=crash)
     assert torch.load(training_state_path(tmp_path / "b" / stage), weights_only=True)["step"] == 10
     resumed = new_task("b", seed=1)
     fit(resumed, config, tmp_path / "b" / stage, resume=True, distributed=CPU)

@@ -220,6 +220,7 @@ def generate_to_folder(
     skeleton: str | Path | None = None,
     bvh: BvhOptions | None = None,
     device: str = "cpu",
+    progress: bool = False,
 ) -> list[Path]:
     """Generate `num_samples` motions for one prompt (optionally controlled) and write their files.
 
@@ -252,6 +253,7 @@ def generate_to_folder(
         finish=finish,
         rig=rig,
         seed=seed,
+        progress=progress,
     )
     seconds = time.perf_counter() - started
     before = (
@@ -308,6 +310,7 @@ def timeline_to_folder(
     skeleton: str | Path | None = None,
     bvh: BvhOptions | None = None,
     device: str = "cpu",
+    progress: bool = False,
 ) -> list[Path]:
     """Validate, generate and write a timeline: the motion files plus timeline.json. Everything is checked
     before anything is generated or written."""
@@ -318,7 +321,9 @@ def timeline_to_folder(
         raise InputError("--skeleton needs the rig solve; it cannot be combined with --no-finish")
     rig = load_rig(skeleton) if skeleton is not None else None
     pipe = MaskControlPipeline.from_pretrained(model_dir, device=device)
-    result = generate_timeline(pipe, spec, seed=seed, schedule=schedule, finish=finish, rig=rig)
+    result = generate_timeline(
+        pipe, spec, seed=seed, schedule=schedule, finish=finish, rig=rig, progress=progress
+    )
     report = {
         "kind": "timeline",
         "spec": str(spec_path),
@@ -356,6 +361,7 @@ def edit_to_folder(
     finish: bool = True,
     bvh: BvhOptions | None = None,
     device: str = "cpu",
+    progress: bool = False,
 ) -> list[Path]:
     """Validate, edit and write: the motion files (report.json holds the edit report, measured against the
     input file)."""
@@ -367,7 +373,9 @@ def edit_to_folder(
     validate_span(span, len(joints))
     schedule_from_name(schedule)
     pipe = MaskControlPipeline.from_pretrained(model_dir, device=device)
-    result = edit_motion(pipe, joints, part, text, span=span, seed=seed, schedule=schedule, finish=finish)
+    result = edit_motion(
+        pipe, joints, part, text, span=span, seed=seed, schedule=schedule, finish=finish, progress=progress
+    )
     report = {"kind": "edit", "input": str(motion_path), "model": model_label(model_dir), **result.report}
     title = f"edit {result.report['part']}: {text}"[:120]
     return write_motion_folder(

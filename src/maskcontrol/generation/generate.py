@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor
+from tqdm import tqdm
 
 from maskcontrol.generation.logits_optimization import (
     DES_TEMPERATURE,
@@ -46,6 +47,7 @@ from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import Normalizer, features_to_joints
 from maskcontrol.motion.rig import Rig
 from maskcontrol.padding import valid_mask
+from maskcontrol.progress import progress_bar
 
 Objective = Callable[[Tensor, Tensor], Tensor]  # (joints (B, T, 22, 3), lengths (B,)) -> per-sample loss (B,)
 TargetLoss = Callable[[Tensor, ControlTensors], Tensor]  # (joints, control) -> per-sample loss (B,)
@@ -119,6 +121,7 @@ class StepSteering:
     control: ControlTensors | None  # targets the control branch reads, None: no branch
     pad: Tensor  # (B, N) bool, padding tokens
     generator: torch.Generator | None
+    bar: tqdm | None = None  # advanced by one per unmasking step
 
     def __call__(
         self, step: int, logits: Tensor, is_masked: Tensor, encoding: Tensor | None
@@ -144,6 +147,8 @@ class StepSteering:
                     self.control,
                     self.decode(expected.masked_fill(self.pad[..., None], 0.0)),
                 )
+        if self.bar is not None:
+            self.bar.update(1)
         return logits, encoding
 
 
@@ -166,6 +171,7 @@ def generate_motion(
     rig: Rig | None = None,
     rig_solve: RigSolveConfig | None = None,
     generator: torch.Generator | None = None,
+    progress: bool = False,
 ) -> GeneratedMotion:
     """Generate motions for text vectors `cond` (B, C) and lengths (B,) in frames (1..196; the tokens cover
     ceil(length / 4) x 4 frames, the motion is cut to its length).
@@ -174,6 +180,7 @@ def generate_motion(
     joints. Without either, this is plain text-to-motion. `use_control_branch=False` skips the Logits
     Regularizer (ablation); a schedule of "none" skips Logits Optimization. `rig`: the skeleton of the rig
     solve (None: no rig solve, the decoder's joints are the result); `rig_solve`: its weights and budget.
+    `progress`: a progress bar over the unmasking steps and the later stages (see `maskcontrol.progress`).
     """
     schedule = schedule_from_name(schedule)
     device = cond.device
@@ -208,6 +215,9 @@ def generate_motion(
     )
     branch = models.control_branch if control is not None and use_control_branch else None
 
+    steps = (sampling or SamplingConfig()).steps
+    bar = progress_bar(steps + 3, "generating", enabled=progress)  # + residual, latent, rig solve
+
     # 1. The base layer, through the control branch, with the per-step Logits Optimization.
     model: MaskedTransformer | ControlledTransformer = models.transformer
     encoding = None
@@ -227,10 +237,12 @@ def generate_motion(
             control if branch is not None else None,
             pad,
             generator,
+            bar,
         )
     ids = unmask_base_layer(
         model, cond, tokens, sampling, control=encoding, step_hook=steering, generator=generator
     )  # (B, N)
+    bar.update(steps if steering is None else 0)
 
     # 2. The residual layers.
     if models.residual is not None:
@@ -239,6 +251,7 @@ def generate_motion(
         codes = ids[..., None]  # (B, N, 1)
     with torch.no_grad():
         latent = models.tokenizer.codes_to_embedding(codes)  # (B, N, D)
+    bar.update(1)
 
     # 3. The final continuous latent.
     stage = schedule.latent
@@ -260,16 +273,20 @@ def generate_motion(
             latent, decode, final_loss, stage, tolerance=schedule.tolerance, error_fn=error, pad=pad
         )
 
+    bar.update(1)
+
     # 4. Decoding.
     with torch.no_grad():
         features, joints = decode_latent(models, latent.masked_fill(pad[..., None], 0.0), lengths)
     if rig is None:
+        bar.close()
         return GeneratedMotion(features, joints, joints, codes, lengths)
 
     # 5. The rig solve, at the rig's size.
     solution = solve_rig(
         rig, joints * scale, features, lengths, control=rig_control, objective=rig_objective, config=rig_solve
     )
+    bar.close()
     return GeneratedMotion(features, solution.joints, joints, codes, lengths, solution)
 
 

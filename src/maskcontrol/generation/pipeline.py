@@ -291,6 +291,7 @@ class MaskControlPipeline:
         rig: Rig | None = None,
         rig_solve: RigSolveConfig | None = None,
         seed: int | None = None,
+        progress: bool = False,
     ) -> MotionOutput:
         """Generate one motion per text. lengths: frames per text (40..196, any number).
 
@@ -335,6 +336,7 @@ class MaskControlPipeline:
             rig=rig,
             rig_solve=rig_solve,
             generator=generator,
+            progress=progress,
         )
         solution = result.rig_solution
         return MotionOutput(

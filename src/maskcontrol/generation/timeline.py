@@ -73,6 +73,7 @@ from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import joints_to_features
 from maskcontrol.motion.kinematics import facing_forward, retarget_to_canonical
 from maskcontrol.motion.rig import Rig, RigMotion, canonical_rig, rig_with_bone_lengths
+from maskcontrol.progress import progress_bar
 
 logger = logging.getLogger(__name__)
 
@@ -545,13 +546,19 @@ WindowFn = Callable[[Window, PlanarTransform, np.ndarray | None], _WindowResult]
 
 
 def _chain(
-    total: int, config: TimelineConfig, window_fn: WindowFn, *, first_pose: np.ndarray | None = None
+    total: int,
+    config: TimelineConfig,
+    window_fn: WindowFn,
+    *,
+    first_pose: np.ndarray | None = None,
+    progress: bool = False,
 ) -> tuple[np.ndarray, np.ndarray | None, list[dict], list[Window]]:
     """Run `window_fn` window by window and stitch: -> joints (total, 22, 3) world, features of a single
     window (else None), window reports, windows."""
     windows = plan_windows(total, config.window, config.overlap)
     result = np.zeros((total, sk.NUM_JOINTS, 3))
     reports, features = [], None
+    bar = progress_bar(len(windows), "timeline windows", enabled=progress, unit="window")
     for window in windows:
         if window.index == 0:
             transform = IDENTITY if first_pose is None else window_frame(first_pose)
@@ -584,6 +591,8 @@ def _chain(
         )
         reports.append(out.report)
         features = out.features if len(windows) == 1 else None
+        bar.update(1)
+    bar.close()
     return result, features, reports, windows
 
 
@@ -701,6 +710,7 @@ def generate_timeline(
     config: TimelineConfig | None = None,
     finish: bool = True,
     rig: Rig | None = None,
+    progress: bool = False,
 ) -> TimelineResult:
     """Generate a body-part timeline (see the module docstring). pipe: a `MaskControlPipeline`.
 
@@ -783,7 +793,7 @@ def generate_timeline(
             )
         return _WindowResult(current, features, {"base_text": text, "passes": passes})
 
-    joints, features, windows_report, windows = _chain(spec.length, config, window_fn)
+    joints, features, windows_report, windows = _chain(spec.length, config, window_fn, progress=progress)
     if features is None:
         features = _features_of(joints)
     else:
@@ -885,6 +895,7 @@ def edit_motion(
     free: str = "part",
     config: TimelineConfig | None = None,
     finish: bool = True,
+    progress: bool = False,
 ) -> EditResult:
     """Regenerate one body part of a motion (T, 22, 3) from text, optionally over a span (seconds), keeping
     every other joint (and all frames outside the span) as joint control from the input. Motions longer than
@@ -928,7 +939,9 @@ def edit_motion(
             new, features, {"passes": [{"text": text, "mode": "edit", "frames": [lo, hi], **report}]}
         )
 
-    out, features, windows_report, windows = _chain(len(joints), config, window_fn, first_pose=source[0])
+    out, features, windows_report, windows = _chain(
+        len(joints), config, window_fn, first_pose=source[0], progress=progress
+    )
     if features is None or not windows_report[0]["passes"]:
         features = _features_of(out)
     else:

@@ -34,6 +34,7 @@ from torch.utils.data import Dataset, default_collate
 from maskcontrol.errors import InputError
 from maskcontrol.models.checkpoint import load_training_state, save_component, save_training_state
 from maskcontrol.models.config import Config
+from maskcontrol.progress import progress_bar
 
 logger = logging.getLogger(__name__)
 
@@ -153,11 +154,13 @@ def fit(
     resume: bool = False,
     collate: Callable = default_collate,
     distributed: Distributed | None = None,
-    progress: Callable[[int, int, dict], None] | None = None,
+    on_log: Callable[[int, int, dict], None] | None = None,
+    progress: bool = False,
 ) -> dict[str, float]:
     """Train `task` for `config.steps` steps, checkpointing into `out_dir` (a component folder).
 
     Returns the last validation metrics. With `resume=True`, continues from `out_dir`'s checkpoint.
+    `on_log(step, total, metrics)` is called at every log step (rank 0); `progress` shows a bar of the steps.
     """
     out_dir = Path(out_dir)
     env = distributed or init_distributed()
@@ -202,6 +205,8 @@ def fit(
     started = time.perf_counter()
     running: dict[str, float] = {}
     module.train()
+    bar = progress_bar(config.steps, f"training {out_dir.name}", enabled=progress and env.is_main)
+    bar.update(step)
     while step < config.steps:
         if hasattr(task.dataset, "set_epoch"):
             task.dataset.set_epoch(epoch)
@@ -224,6 +229,8 @@ def fit(
             optimizer.step()
             scheduler.step()
             step += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss.item():.4g}", refresh=False)
             batch_in_epoch = batch_index + 1
             for key, value in {"loss": loss.item(), **step_metrics}.items():
                 running[key] = running.get(key, 0.0) + float(value)
@@ -232,8 +239,8 @@ def fit(
                 averaged["lr"] = scheduler.get_last_lr()[0]
                 averaged["s/step"] = (time.perf_counter() - started) / max(1, step)
                 logger.info("step %d/%d %s", step, config.steps, _format(averaged))
-                if progress:
-                    progress(step, config.steps, averaged)
+                if on_log:
+                    on_log(step, config.steps, averaged)
             if step % config.log_every == 0:
                 running = {}
             if config.eval_every and step % config.eval_every == 0 and step < config.steps and env.is_main:
@@ -243,6 +250,7 @@ def fit(
         else:
             epoch += 1
             batch_in_epoch = 0
+    bar.close()
     if env.is_main:
         metrics = _validate(task, module)
     dump_dir = os.environ.get(DUMP_RANK_STATE_ENV)

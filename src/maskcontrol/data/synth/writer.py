@@ -24,6 +24,7 @@ from maskcontrol.data.synth.programs import Program, sample_program
 from maskcontrol.data.synth.rig import FPS
 from maskcontrol.errors import InputError
 from maskcontrol.motion.features import Normalizer, features_to_joints, joints_to_features
+from maskcontrol.progress import bar_over, progress_bar
 
 GENERATOR_VERSION = "1.1"
 
@@ -127,7 +128,7 @@ def _merge_moments(summaries: Sequence[_ClipSummary]) -> tuple[np.ndarray, np.nd
 
 
 def synthesize_dataset(
-    out_dir: str | os.PathLike[str], n: int, seed: int = 0, workers: int | None = None
+    out_dir: str | os.PathLike[str], n: int, seed: int = 0, workers: int | None = None, progress: bool = False
 ) -> dict:
     """Write n synthetic clips in the HumanML3D layout and return the contents of synth_info.json.
 
@@ -141,6 +142,7 @@ def synthesize_dataset(
       synth_info.json           generator version, seed, n, split sizes, counts per motion type
     Ids are 000000, 000001, ... Clip i depends only on (seed, i), so the same seed writes byte-identical files
     with any number of workers. workers: processes (default 2, at most the CPU count); 1 runs in this process.
+    progress: a bar of the clips written.
     """
     if n < 1:
         raise InputError(f"n must be at least 1, got {n}")
@@ -151,14 +153,17 @@ def synthesize_dataset(
         (root / folder).mkdir(parents=True, exist_ok=True)
     workers = min(workers or 2, os.cpu_count() or 1, n)
     tasks = [(str(root), int(seed), index) for index in range(n)]
+    bar = progress_bar(n, "synthesizing", enabled=progress, unit="clip")
     if workers == 1:
-        summaries = [_write_clip(task) for task in tasks]
+        summaries = [_write_clip(task) for task in bar_over(tasks, bar)]
     else:
         # fork where there is one (fast start, as torch's DataLoader does; the workers run torch on one
         # thread, so no OpenMP pool is entered after the fork); spawn elsewhere.
         method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
         with multiprocessing.get_context(method).Pool(workers, initializer=_worker_init) as pool:
-            summaries = list(pool.imap(_write_clip, tasks, chunksize=max(1, min(16, n // (4 * workers)))))
+            chunks = max(1, min(16, n // (4 * workers)))
+            summaries = list(bar_over(pool.imap(_write_clip, tasks, chunksize=chunks), bar))
+    bar.close()
     names = [f"{index:06d}" for index in range(n)]
     splits = split_names(names, seed)
     for split, members in splits.items():
