@@ -184,6 +184,25 @@ def cmd_app(args: argparse.Namespace) -> None:
     )
 
 
+def cmd_serve(args: argparse.Namespace) -> None:
+    try:
+        from maskcontrol.apps.server import serve
+    except ImportError as error:  # fastapi / uvicorn come with the app extra
+        raise InputError(
+            f"maskcontrol serve needs fastapi and uvicorn ({one_line(error)}); "
+            "install them with: pip install 'maskcontrol[app]'"
+        ) from None
+
+    serve(
+        args.model,
+        host=args.host,
+        port=args.port,
+        max_queue=args.max_queue,
+        allow_paper=args.allow_paper,
+        device=args.device,
+    )
+
+
 def cmd_timeline(args: argparse.Namespace) -> None:
     from maskcontrol.apps.folders import timeline_to_folder
 
@@ -422,6 +441,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-paper", action="store_true", help="offer the slow 'paper' optimisation schedule")
     p.add_argument("--examples", default=None, help="examples folder for the presets (default: ./examples)")
     p.set_defaults(handler=cmd_app)
+
+    p = commands.add_parser(
+        "serve", help="serve a local HTTP JSON API that keeps the model loaded (POST /generate, /docs)"
+    )
+    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to bind (default 127.0.0.1: this machine only); other machines can reach the server "
+        "only with an explicit --host 0.0.0.0 (no authentication: anyone who reaches it can generate)",
+    )
+    p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0: any free port)")
+    p.add_argument(
+        "--max-queue", type=int, default=32, help="requests that may wait behind the running one (then 503)"
+    )
+    p.add_argument("--allow-paper", action="store_true", help="offer the slow 'paper' optimisation schedule")
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    p.set_defaults(handler=cmd_serve)
 
     p = commands.add_parser("timeline", help="generate a body-part timeline (prompts per part and span)")
     p.add_argument("spec", help="timeline .json: length_seconds and entries {text, part, start, end}")
