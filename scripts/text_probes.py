@@ -31,10 +31,9 @@ for probe in PROBES:
     runs = by_probe[probe.name]
     marks = " ".join("pass" if r.passed else "FAIL" for r in runs)
     print(f"{probe.name:>16}: {marks}   ({'; '.join(r.measured for r in runs)})")
-rate = sum(r.passed for r in results) / len(results)
-print(
-    f"pass rate {rate:.1%} ({sum(r.passed for r in results)} of {len(results)}; {len(PROBES)} probes x seeds {seeds})"
-)
+passed = sum(r.passed for r in results)
+rate = passed / len(results)
+print(f"pass rate {rate:.1%} ({passed} of {len(results)}; {len(PROBES)} probes x seeds {seeds})")
 if args.out:
     with open(args.out, "w") as stream:
         json.dump({"pass_rate": rate, "results": [r.__dict__ for r in results]}, stream, indent=2)
