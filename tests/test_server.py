@@ -394,14 +394,6 @@ def test_loopback_host_names_only(server):
     assert allowed_hosts_for("0.0.0.0") is None
 
 
-def test_glb_needs_its_module(client, monkeypatch):
-    def missing():
-        raise server_module.Unavailable("glb output is not available in this installation (no module)")
-
-    monkeypatch.setattr(server_module, "glb_writer", missing)
-    assert "glb" in assert_one_line_error(client.post("/generate", json={**QUICK, "formats": ["glb"]}), 501)
-
-
 # ---------------------------------------------------------------------------------------------- the queue
 
 

@@ -60,8 +60,9 @@ from maskcontrol.generation.pipeline import MaskControlPipeline, MotionSample, v
 from maskcontrol.generation.timeline import TimelineSpec, generate_timeline, parse_timeline
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.bvh import format_bvh, resample_joints
+from maskcontrol.motion.gltf import rig_glb_bytes
 from maskcontrol.motion.quality import bone_length_deviation
-from maskcontrol.motion.rig import RigMotion, canonical_rig, rig_bvh_text, write_rig_npz
+from maskcontrol.motion.rig import canonical_rig, rig_bvh_text, write_rig_npz
 
 logger = logging.getLogger(__name__)
 
@@ -279,10 +280,6 @@ class QueueFull(Exception):
     """The queue holds `max_queue` waiting requests already."""
 
 
-class Unavailable(Exception):
-    """The request asks for something this installation cannot do (a missing optional module)."""
-
-
 @dataclass
 class Plan:
     """A validated request: everything the worker and the encoder need."""
@@ -324,25 +321,6 @@ class Job:
 def _resolve(future: asyncio.Future, outcome: tuple[str, Any]) -> None:
     if not future.done():
         future.set_result(outcome)
-
-
-def glb_writer() -> Callable[[RigMotion], bytes]:
-    """`maskcontrol.motion.gltf.rig_glb_bytes`, or `Unavailable` saying why it cannot be imported."""
-    try:
-        from maskcontrol.motion.gltf import rig_glb_bytes
-    except ImportError as error:
-        raise Unavailable(
-            f"glb output is not available in this installation ({one_line(error, 160)})"
-        ) from None
-    return rig_glb_bytes
-
-
-def _glb_available() -> bool:
-    try:
-        glb_writer()
-    except Unavailable:
-        return False
-    return True
 
 
 # ------------------------------------------------------------------------------------------------- server
@@ -522,7 +500,7 @@ class MotionServer:
     # ----------------------------------------------------------------------------------------- validation
 
     def plan(self, request: GenerateRequest) -> Plan:
-        """Validate a request in full (InputError, one line; Unavailable for glb without its module)."""
+        """Validate a request in full (InputError, one line)."""
         if request.schedule not in self.schedules:
             raise InputError(
                 f"schedule {request.schedule!r} is not offered here (start the server with --allow-paper); "
@@ -531,8 +509,6 @@ class MotionServer:
         formats = tuple(dict.fromkeys(request.formats))
         if not request.finish and {"npz", "glb"} & set(formats):
             raise InputError("npz and glb hold the rig motion: they need finish: true")
-        if "glb" in formats:
-            glb_writer()
         common = {
             "seed": request.seed,
             "schedule": request.schedule,
@@ -703,7 +679,7 @@ class MotionServer:
                 write_rig_npz(path, rig_motion, contacts=sample.contacts, extra=extra)
                 files["npz"] = base64.b64encode(path.read_bytes()).decode("ascii")
         if "glb" in plan.formats and rig_motion is not None:
-            files["glb"] = base64.b64encode(glb_writer()(rig_motion)).decode("ascii")
+            files["glb"] = base64.b64encode(rig_glb_bytes(rig_motion)).decode("ascii")
         return files
 
     # ----------------------------------------------------------------------------------------------- info
@@ -721,7 +697,7 @@ class MotionServer:
         }
         with self._cond:
             counters = dict(self.counters)
-        formats = [f for f in FORMATS if f != "glb" or _glb_available()]
+        formats = list(FORMATS)
         return {
             "model": self.model_label,
             "device": str(self.pipe.device),
@@ -913,7 +889,6 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     400: {"model": ErrorResponse, "description": "not JSON, or a Host header outside the loopback"},
     413: {"model": ErrorResponse, "description": "the body is larger than the limit"},
     422: {"model": ErrorResponse, "description": "JSON that does not validate (types, limits, specs)"},
-    501: {"model": ErrorResponse, "description": "a format this installation cannot write"},
     503: {"model": ErrorResponse, "description": "the queue is full"},
 }
 
@@ -952,10 +927,6 @@ def create_app(server: MotionServer, *, allowed_hosts: tuple[str, ...] | None = 
     @app.exception_handler(InputError)
     async def on_input_error(request: Request, error: InputError) -> JSONResponse:
         return _error(422, error)
-
-    @app.exception_handler(Unavailable)
-    async def on_unavailable(request: Request, error: Unavailable) -> JSONResponse:
-        return _error(501, error)
 
     @app.exception_handler(QueueFull)
     async def on_queue_full(request: Request, error: QueueFull) -> JSONResponse:
@@ -1105,7 +1076,6 @@ __all__ = [
     "allowed_hosts_for",
     "check_address",
     "create_app",
-    "glb_writer",
     "load_server",
     "serve",
 ]
