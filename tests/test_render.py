@@ -356,3 +356,71 @@ def test_top_view_is_seen_from_above_so_plus_x_is_on_the_left(tmp_path: Path) ->
     pelvis[:, : image.shape[1] // 10] = False  # leave out the axis labels' column
     pelvis[: image.shape[0] // 10] = False  # and the legend's corner rows
     assert centroid(pelvis)[1] < image.shape[1] / 2
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Frames drawn where the camera projects
+
+
+def projected_pixels(path: render._CameraPath, frame: int, points: np.ndarray, size: int) -> np.ndarray:
+    """(N, 3) world points -> (N, 2) (row, column) positions in that frame, (0, 0) its top-left corner."""
+    image_plane = path.cameras[frame].project(points)[0]  # (N, 2), x right, y up
+    (x0, x1), (y0, y1) = path.x_limits, path.y_limits
+    columns = (image_plane[:, 0] - x0) / (x1 - x0) * size
+    rows = (y1 - image_plane[:, 1]) / (y1 - y0) * size
+    return np.stack([rows, columns], -1)
+
+
+def distance_to_polyline(pixels: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """(N,) distances from (N, 2) pixel positions to the nearest point of an (M, 2) polyline."""
+    start, end = polyline[:-1], polyline[1:]  # (M - 1, 2)
+    direction = end - start
+    t = ((pixels[:, None] - start) * direction).sum(-1) / np.maximum((direction**2).sum(-1), 1e-12)
+    nearest = start + np.clip(t, 0.0, 1.0)[..., None] * direction  # (N, M - 1, 2)
+    return np.linalg.norm(pixels[:, None] - nearest, axis=-1).min(1)
+
+
+@pytest.mark.parametrize("camera", render.CAMERA_MODES)
+def test_mp4_frames_show_the_spine_where_the_camera_projects_it(tmp_path: Path, camera: str) -> None:
+    motion = walk(10, 1.5)
+    motion[:, skeleton.SPINE_CHAIN[1:]] += [0.3, 0.0, 0.0]  # a leaning spine: a mirrored picture would differ
+    path = tmp_path / "walk.mp4"
+    render.render_animation(motion, path, camera=camera, trail=False)
+    frames = read_frames(path)
+    size = frames.shape[1]
+    camera_path = render._camera_path(motion, np.zeros((0, 3)), camera, skeleton.FPS)
+    for frame in (0, 9):
+        spine = projected_pixels(camera_path, frame, motion[frame, list(skeleton.SPINE_CHAIN)], size)
+        grey = colour_mask(frames[frame], render.CHAIN_COLOURS["spine"], tolerance=40)
+        grey[int(0.9 * size) :] = False  # the clock, in the same grey
+        rows, columns = np.nonzero(grey)
+        pixels = np.stack([rows, columns], -1) + 0.5  # pixel centres
+        assert len(pixels) > 100
+        # Every pixel of the spine's colour lies on the projected chain (bones 4 px wide, joint discs 5.6 px)
+        # or on the head's disc (14 px) ...
+        on_chain = distance_to_polyline(pixels, spine) < 3.5
+        on_head = np.linalg.norm(pixels - spine[-1], axis=-1) < 8.0
+        assert (~on_chain & ~on_head).sum() <= 2
+        # ... and the bone from the pelvis to the first spine joint is drawn: pixels near its middle and ends.
+        for point in (spine[0], (spine[0] + spine[1]) / 2, spine[1]):
+            assert (np.linalg.norm(pixels - point, axis=-1) < 3.0).sum() >= 10
+
+
+def test_a_target_is_ringed_in_its_colour_where_the_camera_projects_it(tmp_path: Path) -> None:
+    motion = walk(6, 0.5)
+    targets = np.full_like(motion, np.nan)
+    targets[3, skeleton.LEFT_WRIST] = motion[3, skeleton.LEFT_WRIST] + [0.4, 0.3, 0.0]
+    path = tmp_path / "target.mp4"
+    render.render_animation(motion, path, targets=targets, trail=False)
+    frames = read_frames(path)
+    size = frames.shape[1]
+    camera_path = render._camera_path(motion, targets[3, [skeleton.LEFT_WRIST]], "follow", skeleton.FPS)
+    target = projected_pixels(camera_path, 3, targets[3, [skeleton.LEFT_WRIST]], size)[0]
+    rows, columns = np.mgrid[:size, :size] + 0.5
+    distance = np.hypot(rows - target[0], columns - target[1])
+    ring = distance < 12.0  # the ring is 14 px across at 480 px, its line 2 px wide
+    purple = [colour_mask(frame, render.TARGET_COLOUR, tolerance=50) for frame in frames]
+    assert (purple[3] & ring).sum() > 30  # the current target's ring ...
+    np.testing.assert_allclose(centroid(purple[3] & ring), target, atol=1.5)  # ... centred on its projection
+    assert (purple[2] & ring).sum() < 3  # a frame later or earlier only the faint dot is there
+    assert (purple[4] & ring).sum() < 3

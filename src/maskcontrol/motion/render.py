@@ -1,10 +1,12 @@
 """Pictures of joint motions: an animated 3D stick figure (mp4 or gif) and a top-view plot (png).
 
-Both draw on matplotlib's Agg canvas directly, with no pyplot and no display. The animation does not use
-matplotlib's 3D axes (about 75 ms a frame): it projects the 3D points through its own perspective camera onto
-plain 2D axes, creates every artist once, only sets their data each frame, draws what never changes once
-into a background, and streams the pixels to the writer. A 196-frame clip at 480 x 480 takes about two
-seconds.
+Neither needs a display. The animation projects the 3D points through its own perspective camera and draws
+each frame straight into pixels with PIL: twice as large as it is written, then averaged down (antialiased
+edges), with the sizes, colours and drawing order the frames had when they were matplotlib figures. It
+streams the frames to the writer; in "fixed" mode what never changes is drawn once into a background. A
+196-frame clip at 480 x 480 takes about 0.8 s of CPU to draw and 1 s in ffmpeg to encode, which runs
+alongside (matplotlib, re-drawing a figure per frame, took 1.8 s to draw). The top view, one picture, is a
+matplotlib figure on the Agg canvas.
 
 Coordinates are the HumanML3D world frame: metres, Y up, floor at y = 0, the body starting at the origin
 facing +Z with its left side towards +X. Overlays use the same frame:
@@ -22,17 +24,19 @@ import numbers
 import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import imageio.v2 as imageio
+import matplotlib
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Polygon, Rectangle
-from PIL import Image
+from PIL import Image, ImageDraw, ImageFont
 
 from maskcontrol.errors import InputError
 from maskcontrol.files import atomic_output
@@ -84,13 +88,35 @@ FOLLOW_FLOOR_HALF_SIZE = 3.0  # metres of floor drawn around the look-at point i
 FOLLOW_FRAMED_HALF_SIZE = 1.1  # metres; "follow" frames a box this wide around the look-at point, 2.1 m high
 FOLLOW_SMOOTHING_S = 0.5  # seconds; Gaussian sigma of the pelvis path the "follow" camera tracks
 NEAR_PLANE = 0.2  # metres; geometry closer to the camera than this is cut off
-# Drawing order of the animation: floor 0, regions 1, trail 3, faint targets 4, body 10..15, target links and
-# rings 20..21, text 30; an obstacle goes behind the body or in front of it, by the depth of its centre.
-OBSTACLE_BEHIND_ZORDER = 2
-OBSTACLE_IN_FRONT_ZORDER = 18
 MACRO_BLOCK = 16  # video frames are a multiple of this many pixels (H.264 block size)
 MP4_QUALITY = 6  # imageio-ffmpeg quality, 0..10 (6 is x264 crf 20)
 MP4_PRESET = "veryfast"  # x264 speed preset: about twice as fast as the default, files a little larger
+# and on top of it the cheapest motion search: ffmpeg takes about a quarter less CPU (it is about half of
+# what an mp4 costs), for files about a tenth larger
+MP4_X264_PARAMS = "me=dia:subme=1"
+SUPERSAMPLE = 2  # frames are drawn this many times larger and averaged down: antialiased edges
+MAX_DRAWING_SIZE = 4096  # pixels; a frame larger than this over SUPERSAMPLE is drawn at its own size
+DRAWING_DPI = 100  # sizes below are in points at this many pixels an inch, for a 480-pixel frame
+FLOOR_PT = 1.0  # line widths, points (the floor: matplotlib drew 0.8, which Agg shows about as heavy)
+REGION_EDGE_PT = 1.5
+OBSTACLE_PT = 1.0
+TRAIL_PT = 1.5
+BONE_PT = 3.0
+TARGET_LINK_PT = 1.0
+TARGET_RING_EDGE_PT = 1.5
+MARKER_EDGE_PT = 1.0  # markers' outline in their own colour, as matplotlib draws them
+JOINT_MARKER_PT = 3.0  # marker diameters, points
+HEAD_MARKER_PT = 9.0
+FAINT_TARGET_PT = 2.5
+TARGET_RING_PT = 10.0
+TITLE_PT = 12.0  # font sizes, points
+CLOCK_PT = 10.0
+DASH_PATTERN = (3.7, 1.6)  # target links: dash and gap, in line widths
+REGION_ALPHA = 0.3  # opacities
+OBSTACLE_FILL_ALPHA = 0.2
+TRAIL_ALPHA = 0.8
+FAINT_TARGET_ALPHA = 0.4
+DISC_VERTICES = 64  # a sphere's projected disc is filled as a polygon of this many vertices
 
 
 @dataclass(frozen=True)
@@ -409,12 +435,6 @@ def _project_segments(camera: _Camera, segments: np.ndarray) -> np.ndarray:
     return camera.project(segments)[0]
 
 
-def _polyline(segments: np.ndarray) -> np.ndarray:
-    """(N, 2, 2) segments -> (3N, 2) one polyline, each segment followed by a NaN row that breaks the line."""
-    gaps = np.full((len(segments), 1, 2), np.nan)
-    return np.concatenate([segments, gaps], 1).reshape(-1, 2)
-
-
 def _project_polygon(camera: _Camera, vertices: np.ndarray) -> np.ndarray:
     """(N, 3) polygon -> (M, 2) image polygon, cut at the near plane (M may be 0)."""
     depth = (vertices - camera.eye) @ camera.axes[2]  # (N,)
@@ -430,13 +450,188 @@ def _project_polygon(camera: _Camera, vertices: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------------------------
-# The animation
+# The animation: frames drawn straight into pixels
 
 
 def _frame_size(size: int) -> int:
     if isinstance(size, bool) or not isinstance(size, int | np.integer) or not 64 <= size <= 4096:
         raise InputError(f"size must be a whole number of pixels in 64..4096, got {size!r}")
     return -(-int(size) // MACRO_BLOCK) * MACRO_BLOCK
+
+
+def _rgb(colour: str) -> tuple[int, int, int]:
+    """'#rrggbb' -> (r, g, b)."""
+    return int(colour[1:3], 16), int(colour[3:5], 16), int(colour[5:7], 16)
+
+
+@lru_cache(maxsize=8)
+def _font(file_name: str, pixels: float) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
+    """One of matplotlib's DejaVu fonts (the look of the old matplotlib frames) at an em size in pixels."""
+    try:
+        return ImageFont.truetype(str(Path(matplotlib.get_data_path()) / "fonts" / "ttf" / file_name), pixels)
+    except OSError:  # a matplotlib without its fonts, or a Pillow without FreeType
+        return ImageFont.load_default(pixels)
+
+
+@dataclass(frozen=True)
+class _Raster:
+    """Maps the image plane onto the pixels of a frame drawn `factor` times larger than it is written."""
+
+    x_limits: tuple[float, float]
+    y_limits: tuple[float, float]
+    size: int  # pixels of the written frame, width and height
+    factor: int  # supersampling: the frame is drawn at size * factor and averaged down
+
+    @property
+    def pixels_per_point(self) -> float:
+        """Drawing pixels per typographic point: sizes are in points at 100 dpi for a 480-pixel frame."""
+        return DRAWING_DPI / 72 * self.size / 480 * self.factor
+
+    def width(self, points: float) -> int:
+        """A line width in whole drawing pixels."""
+        return max(1, round(points * self.pixels_per_point))
+
+    def radius(self, points: float) -> float:
+        """Drawing pixels from the centre to the edge of a marker `points` across."""
+        return points * self.pixels_per_point / 2
+
+    def to_pixels(self, points_2d: np.ndarray) -> np.ndarray:
+        """(..., 2) image-plane points -> (..., 2) drawing pixel coordinates (x right, y down)."""
+        (x0, x1), (y0, y1) = self.x_limits, self.y_limits
+        drawn = self.size * self.factor
+        x = (points_2d[..., 0] - x0) / (x1 - x0) * drawn - 0.5  # PIL puts pixel centres on whole numbers
+        y = (y1 - points_2d[..., 1]) / (y1 - y0) * drawn - 0.5
+        return np.stack([x, y], -1)
+
+    @property
+    def clip_box(self) -> tuple[float, float]:
+        """(low, high) of the square that drawing is cut to: the frame and a margin wider than any line."""
+        margin = 4 * self.radius(TARGET_RING_PT + TARGET_RING_EDGE_PT) + 4
+        return -margin, self.size * self.factor + margin
+
+
+def _clip_segments(segments: np.ndarray, low: float, high: float) -> np.ndarray:
+    """(N, 2, 2) segments -> (M, 2, 2) their parts inside the square [low, high]^2 (Liang-Barsky).
+
+    Segments with a NaN end are dropped. Cutting keeps the pixel coordinates small, which PIL needs: a point
+    just in front of the near plane projects thousands of frames away.
+    """
+    segments = segments[np.isfinite(segments).all((1, 2))]
+    start, direction = segments[:, 0], segments[:, 1] - segments[:, 0]
+    t_in, t_out = np.zeros(len(segments)), np.ones(len(segments))
+    for axis in (0, 1):
+        p, v = start[:, axis], direction[:, axis]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a, b = (low - p) / v, (high - p) / v
+        parallel = v == 0
+        inside = (p >= low) & (p <= high)
+        t_in = np.maximum(t_in, np.where(parallel, np.where(inside, -np.inf, np.inf), np.minimum(a, b)))
+        t_out = np.minimum(t_out, np.where(parallel, np.where(inside, np.inf, -np.inf), np.maximum(a, b)))
+    keep = t_in <= t_out
+    return np.stack([start + t_in[:, None] * direction, start + t_out[:, None] * direction], 1)[keep]
+
+
+def _clip_polygon(polygon: np.ndarray, low: float, high: float) -> np.ndarray:
+    """(N, 2) polygon -> (M, 2) its part inside the square [low, high]^2 (Sutherland-Hodgman; M may be 0)."""
+    for axis in (0, 1):
+        for bound, keep_below in ((low, False), (high, True)):
+            if len(polygon) == 0:
+                return polygon
+            inside = polygon[:, axis] <= bound if keep_below else polygon[:, axis] >= bound
+            kept = []
+            for i in range(len(polygon)):
+                j = (i + 1) % len(polygon)
+                if inside[i]:
+                    kept.append(polygon[i])
+                if inside[i] != inside[j]:
+                    t = (bound - polygon[i, axis]) / (polygon[j, axis] - polygon[i, axis])
+                    kept.append(polygon[i] + t * (polygon[j] - polygon[i]))
+            polygon = np.array(kept).reshape(-1, 2)
+    return polygon
+
+
+def _dashes(segments: np.ndarray, on: float, off: float) -> np.ndarray:
+    """(N, 2, 2) segments -> (M, 2, 2) dashes `on` pixels long with `off`-pixel gaps, from each start."""
+    dashes = [np.zeros((0, 2, 2))]
+    for start, end in segments:
+        length = float(np.hypot(*(end - start)))
+        if length == 0:
+            continue
+        along = np.arange(0.0, length, on + off)
+        unit = (end - start) / length
+        dashes.append(
+            np.stack(
+                [start + along[:, None] * unit, start + np.minimum(along + on, length)[:, None] * unit], 1
+            )
+        )
+    return np.concatenate(dashes)
+
+
+def _draw_segments(draw: ImageDraw.ImageDraw, segments: np.ndarray, fill: Any, width: int) -> None:
+    """Draw (N, 2, 2) clipped pixel segments."""
+    for (x0, y0), (x1, y1) in segments.tolist():
+        draw.line((x0, y0, x1, y1), fill=fill, width=width)
+
+
+def _draw_polyline(
+    draw: ImageDraw.ImageDraw, points: np.ndarray, raster: _Raster, fill: Any, width: int
+) -> None:
+    """Draw an (N, 2) pixel polyline with round joins; NaN points break it, far-off parts are cut away.
+
+    Repeated points are dropped (NaN ones kept): a line that goes nowhere draws nothing, as in matplotlib.
+    """
+    points = points[np.concatenate([[True], ~(np.abs(np.diff(points, axis=0)) <= 1e-6).all(1)])]
+    low, high = raster.clip_box
+    if np.isfinite(points).all() and ((points >= low) & (points <= high)).all():
+        if len(points) > 1:
+            draw.line(points.ravel().tolist(), fill=fill, width=width, joint="curve")
+    else:
+        _draw_segments(draw, _clip_segments(np.stack([points[:-1], points[1:]], 1), low, high), fill, width)
+
+
+def _draw_discs(draw: ImageDraw.ImageDraw, centres: np.ndarray, radius: float, fill: Any) -> None:
+    """Draw a filled circle of `radius` pixels around each finite (N, 2) pixel centre."""
+    for x, y in centres[np.isfinite(centres).all(-1)].tolist():
+        draw.ellipse((x - radius, y - radius, x + radius, y + radius), fill=fill)
+
+
+def _on_white(colour: str, alpha: float) -> tuple[int, int, int]:
+    """The colour drawn with the given opacity over white.
+
+    Thin translucent marks (the trail, the faint targets) are drawn opaque in this colour: they lie on a white
+    frame but for the light floor lines, and blending pixel by pixel costs more than drawing the whole frame.
+    """
+    red, green, blue = (round(255 * (1 - alpha) + value * alpha) for value in _rgb(colour))
+    return red, green, blue
+
+
+def _blend_polygon(
+    image: Image.Image,
+    polygon: np.ndarray,
+    colour: str,
+    alpha: float,
+    edge_alpha: float | None = None,
+    edge_width: int = 1,
+) -> None:
+    """Blend a filled (N, 2) pixel polygon, cut to the clip box, into the image with the given opacity.
+
+    The coverage mask spans only the polygon's bounding box, so a small polygon costs little.
+    """
+    if len(polygon) < 3:
+        return
+    pad = edge_width + 2
+    left, top = np.maximum(np.floor(polygon.min(0)) - pad, 0).astype(int)
+    right, bottom = np.minimum(np.ceil(polygon.max(0)) + pad, image.size).astype(int)
+    if right <= left or bottom <= top:
+        return
+    mask = Image.new("L", (int(right - left), int(bottom - top)), 0)
+    ImageDraw.Draw(mask).polygon(
+        (polygon - [left, top]).ravel().tolist(),
+        fill=round(255 * alpha),
+        outline=None if edge_alpha is None else round(255 * edge_alpha),
+        width=edge_width,
+    )
+    image.paste(_rgb(colour), (int(left), int(top), int(right), int(bottom)), mask)
 
 
 def _animation_frames(
@@ -451,189 +646,157 @@ def _animation_frames(
     trail: bool,
     camera: str,
 ) -> Iterator[np.ndarray]:
-    """Yield the animation's frames, each (size, size, 4) uint8 RGBA (opaque); inputs already validated."""
+    """Yield the animation's frames, each (size, size, 3) uint8 RGB; inputs already validated.
+
+    Each frame is drawn with PIL at SUPERSAMPLE times its size, in the order of the old matplotlib zorders
+    (floor, regions, faint targets, obstacles behind the body, trail, bones far to near, obstacles in front,
+    target links and rings), averaged down to its size, and labelled. In "fixed" mode the floor, regions and
+    faint targets look the same in every frame and are drawn once into a background each frame starts from.
+    """
     num_frames = len(joints)
-    scale = size / 480  # line widths, marker and font sizes grow with the picture
     path = _camera_path(joints, _overlay_points(targets, obstacles, regions), camera, fps)
+    factor = SUPERSAMPLE if size * SUPERSAMPLE <= MAX_DRAWING_SIZE else 1
+    raster = _Raster(path.x_limits, path.y_limits, size, factor)
+    low, high = raster.clip_box
+    drawing_size = (size * factor, size * factor)
 
-    figure = Figure(figsize=(size / 100, size / 100), dpi=100, facecolor="white")
-    canvas = FigureCanvasAgg(figure)
-    axes = figure.add_axes((0.0, 0.0, 1.0, 1.0))
-    axes.set_axis_off()
-    axes.set_xlim(*path.x_limits)
-    axes.set_ylim(*path.y_limits)
-
-    # Every artist is created once; each frame only sets its data. zorder fixes what covers what.
-    # Sets of separate segments are single Line2D polylines broken by NaN rows: one path to draw, not many.
-    floor = axes.plot([], [], color=FLOOR_COLOUR, linewidth=0.8 * scale, zorder=0)[0]
-    region_patches = [
-        axes.add_patch(
-            Polygon(
-                np.zeros((0, 2)),
-                closed=True,
-                facecolor=REGION_COLOUR,
-                edgecolor=REGION_COLOUR,
-                alpha=0.3,
-                linewidth=1.5 * scale,
-                zorder=1,
-            )
-        )
-        for _ in regions
-    ]
-    # Each obstacle: its wireframe segments (N, 2, 3), their line, and for a sphere a translucent disc.
+    colours = {name: _rgb(colour) for name, colour in CHAIN_COLOURS.items()}
     obstacle_segments = [
         _sphere_segments(o) if isinstance(o, _Sphere) else _box_segments(o) for o in obstacles
     ]
     obstacle_centres = [o.center if isinstance(o, _Sphere) else (o.low + o.high) / 2 for o in obstacles]
-    obstacle_edges = [axes.plot([], [], color=OBSTACLE_COLOUR, linewidth=1.0 * scale)[0] for _ in obstacles]
-    obstacle_fills = {
-        i: axes.add_patch(Circle((0.0, 0.0), 0.0, facecolor=OBSTACLE_COLOUR, edgecolor="none", alpha=0.2))
-        for i, obstacle in enumerate(obstacles)
-        if isinstance(obstacle, _Sphere)
-    }
-    trail_line = axes.plot([], [], color=TRAIL_COLOUR, linewidth=1.5 * scale, alpha=0.8, zorder=3)[0]
+    unit_circle = np.exp(2j * np.pi * np.arange(DISC_VERTICES) / DISC_VERTICES)
+    unit_circle = np.stack([unit_circle.real, unit_circle.imag], -1)  # (V, 2)
     has_target = np.zeros((num_frames, skeleton.NUM_JOINTS), dtype=bool)
     all_targets = np.zeros((0, 3))
     if targets is not None:
         has_target = np.isfinite(targets).all(-1)  # (T, 22)
         all_targets = targets[has_target]  # (N, 3)
-    faint_targets = axes.plot(
-        [], [], linestyle="none", marker="o", markersize=2.5 * scale, color=TARGET_COLOUR, alpha=0.4, zorder=4
-    )[0]
-    chain_lines = [
-        axes.plot(
-            [],
-            [],
-            color=CHAIN_COLOURS[name],
-            linewidth=3.0 * scale,
-            marker="o",
-            markersize=3.0 * scale,
-            solid_capstyle="round",
-        )[0]
-        for name in CHAIN_NAMES
-    ]
-    head_marker = axes.plot(
-        [], [], linestyle="none", marker="o", markersize=9.0 * scale, color=CHAIN_COLOURS["spine"]
-    )[0]
-    target_links = axes.plot(
-        [], [], color=TARGET_COLOUR, linewidth=1.0 * scale, linestyle="dashed", zorder=20
-    )[0]
-    target_rings = axes.plot(
-        [],
-        [],
-        linestyle="none",
-        marker="o",
-        markersize=10.0 * scale,
-        markerfacecolor="none",
-        markeredgecolor=TARGET_COLOUR,
-        markeredgewidth=1.5 * scale,
-        zorder=21,
-    )[0]
-    if title:
-        axes.text(
-            0.5,
-            0.985,
-            title,
-            transform=axes.transAxes,
-            ha="center",
-            va="top",
-            fontsize=12 * scale,
-            color=TEXT_COLOUR,
-            zorder=30,
+
+    def draw_scene(image: Image.Image, view: _Camera, floor_window: np.ndarray) -> None:
+        """The floor, the regions and every frame's targets, which do not move in the world."""
+        draw = ImageDraw.Draw(image)
+        floor = raster.to_pixels(_project_segments(view, _floor_grid(floor_window)))
+        _draw_segments(draw, _clip_segments(floor, low, high), _rgb(FLOOR_COLOUR), raster.width(FLOOR_PT))
+        for polygon in regions:
+            _blend_polygon(
+                image,
+                _clip_polygon(raster.to_pixels(_project_polygon(view, _on_floor(polygon))), low, high),
+                REGION_COLOUR,
+                REGION_ALPHA,
+                edge_alpha=1 - (1 - REGION_ALPHA) ** 2,  # matplotlib drew the edge over the face
+                edge_width=raster.width(REGION_EDGE_PT),
+            )
+        faint = raster.to_pixels(_project_points(view, all_targets))
+        _draw_discs(draw, np.clip(faint, low, high), faint_radius, faint_colour)
+
+    def draw_obstacle(image: Image.Image, draw: ImageDraw.ImageDraw, view: _Camera, i: int) -> None:
+        obstacle = obstacles[i]
+        if isinstance(obstacle, _Sphere):
+            centre_2d, centre_depth = view.project(obstacle.center)
+            if centre_depth > obstacle.radius + NEAR_PLANE:
+                disc = raster.to_pixels(centre_2d + obstacle.radius / centre_depth * unit_circle)
+                _blend_polygon(image, _clip_polygon(disc, low, high), OBSTACLE_COLOUR, OBSTACLE_FILL_ALPHA)
+        edges = raster.to_pixels(_project_segments(view, obstacle_segments[i]))
+        _draw_segments(
+            draw, _clip_segments(edges, low, high), _rgb(OBSTACLE_COLOUR), raster.width(OBSTACLE_PT)
         )
-    clock = axes.text(
-        0.015,
-        0.015,
-        "",
-        transform=axes.transAxes,
-        ha="left",
-        va="bottom",
-        fontsize=10 * scale,
-        family="monospace",
-        color=TEXT_COLOUR,
-        zorder=30,
-    )
 
-    def place_scene(view: _Camera, floor_window: np.ndarray) -> None:
-        """Project the floor and the overlays, which do not move in the world, through this frame's camera."""
-        floor.set_data(*_polyline(_project_segments(view, _floor_grid(floor_window))).T)
-        for patch, polygon in zip(region_patches, regions, strict=True):
-            patch.set_xy(_project_polygon(view, _on_floor(polygon)))
-        for edges, segments in zip(obstacle_edges, obstacle_segments, strict=True):
-            edges.set_data(*_polyline(_project_segments(view, segments)).T)
-        for i, fill in obstacle_fills.items():
-            sphere = obstacles[i]
-            centre_2d, centre_depth = view.project(sphere.center)
-            fill.set_visible(bool(centre_depth > sphere.radius + NEAR_PLANE))
-            fill.set_center(tuple(centre_2d))
-            fill.set_radius(sphere.radius / max(centre_depth, NEAR_PLANE))
-        faint_2d = _project_points(view, all_targets)
-        faint_targets.set_data(faint_2d[:, 0], faint_2d[:, 1])
+    faint_radius = raster.radius(FAINT_TARGET_PT + MARKER_EDGE_PT)
+    faint_colour = _on_white(TARGET_COLOUR, FAINT_TARGET_ALPHA)
+    trail_colour = _on_white(TRAIL_COLOUR, TRAIL_ALPHA)
+    trail_width = raster.width(TRAIL_PT)
+    background = None
+    if camera == "fixed":
+        background = Image.new("RGB", drawing_size, "white")
+        draw_scene(background, path.cameras[0], path.floor_windows[0])
+    # The title is the same in every frame: its coverage mask is drawn once and pasted in colour each frame.
+    title_mask, title_box = None, None
+    if title:
+        title_mask = Image.new("L", (size, size), 0)
+        title_font = _font("DejaVuSans.ttf", TITLE_PT * DRAWING_DPI / 72 * size / 480)
+        ImageDraw.Draw(title_mask).text(
+            (size / 2, 0.015 * size), title, fill=255, font=title_font, anchor="ma"
+        )
+        title_box = title_mask.getbbox()
+        if title_box is not None:
+            title_mask = title_mask.crop(title_box)
+    clock_font = _font("DejaVuSansMono.ttf", CLOCK_PT * DRAWING_DPI / 72 * size / 480)
+    text_colour = _rgb(TEXT_COLOUR)
+    bone_width = raster.width(BONE_PT)
+    joint_radius = raster.radius(JOINT_MARKER_PT + MARKER_EDGE_PT)
+    head_radius = raster.radius(HEAD_MARKER_PT + MARKER_EDGE_PT)
+    ring_radius = raster.radius(TARGET_RING_PT + TARGET_RING_EDGE_PT)  # to the ring's outer edge
+    link_width = raster.width(TARGET_LINK_PT)
+    dash_on, dash_off = (length * link_width for length in DASH_PATTERN)
 
-    # Whatever looks the same in every frame is drawn once into a background that each frame starts from; the
-    # rest is animated: matplotlib leaves it out of that drawing and each frame draws it by hand, in zorder.
-    # Obstacles are always animated: they go in front of the body or behind it, frame by frame.
-    scene_artists = [floor, *region_patches, faint_targets]
-    moving_artists = [
-        trail_line,
-        *chain_lines,
-        head_marker,
-        target_links,
-        target_rings,
-        clock,
-        *obstacle_edges,
-        *obstacle_fills.values(),
-    ]
-    if camera == "follow":
-        moving_artists += scene_artists
-    else:
-        place_scene(path.cameras[0], path.floor_windows[0])
-    for artist in moving_artists:
-        artist.set_animated(True)
-    canvas.draw()
-    background = canvas.copy_from_bbox(figure.bbox)
-
+    image = Image.new("RGB", drawing_size, "white")  # one drawing, cleared for each frame
+    draw = ImageDraw.Draw(image)
     chains = [np.array(chain) for chain in skeleton.KINEMATIC_CHAINS]
     pelvis_on_floor = _on_floor(joints[:, skeleton.PELVIS][:, [0, 2]])  # (T, 3)
     for frame in range(num_frames):
         view = path.cameras[frame]
-        if camera == "follow":
-            place_scene(view, path.floor_windows[frame])
-        trail_2d = _project_points(view, pelvis_on_floor[: frame + 1]) if trail else np.zeros((0, 2))
-        trail_line.set_data(trail_2d[:, 0], trail_2d[:, 1])
+        if background is None:
+            image.paste((255, 255, 255), (0, 0, *drawing_size))
+            draw_scene(image, view, path.floor_windows[frame])
+        else:
+            image.paste(background, (0, 0))
 
         joints_2d, depth = view.project(joints[frame])  # (22, 2), (22,)
-        for i, centre in enumerate(obstacle_centres):
-            in_front = view.project(centre)[1] < depth[skeleton.PELVIS]
-            for artist in (obstacle_edges[i], obstacle_fills.get(i)):
-                if artist is not None:
-                    artist.set_zorder(OBSTACLE_IN_FRONT_ZORDER if in_front else OBSTACLE_BEHIND_ZORDER)
-        # Far chains behind near ones: the nearer a chain, the higher its zorder.
-        for rank, index in enumerate(np.argsort([-depth[chain].mean() for chain in chains])):
-            chain_lines[index].set_data(joints_2d[chains[index], 0], joints_2d[chains[index], 1])
-            chain_lines[index].set_zorder(10 + rank)
+        in_front = [bool(view.project(centre)[1] < depth[skeleton.PELVIS]) for centre in obstacle_centres]
+        for i in range(len(obstacles)):
+            if not in_front[i]:
+                draw_obstacle(image, draw, view, i)
+        if trail:
+            trail_px = raster.to_pixels(_project_points(view, pelvis_on_floor[: frame + 1]))
+            _draw_polyline(draw, trail_px, raster, trail_colour, trail_width)
+
+        # Far chains behind near ones; the head's disc goes on with its chain.
+        joints_px = raster.to_pixels(joints_2d)
+        for index in np.argsort([-depth[chain].mean() for chain in chains]):
+            colour = colours[CHAIN_NAMES[index]]
+            points = joints_px[chains[index]]
+            _draw_polyline(draw, points, raster, colour, bone_width)
+            _draw_discs(draw, np.clip(points, low, high), joint_radius, colour)
             if skeleton.HEAD in skeleton.KINEMATIC_CHAINS[index]:
-                head_marker.set_data(joints_2d[skeleton.HEAD, :1], joints_2d[skeleton.HEAD, 1:])
-                head_marker.set_zorder(10 + rank + 0.5)
+                _draw_discs(
+                    draw,
+                    np.clip(joints_px[skeleton.HEAD : skeleton.HEAD + 1], low, high),
+                    head_radius,
+                    colour,
+                )
+
+        for i in range(len(obstacles)):
+            if in_front[i]:
+                draw_obstacle(image, draw, view, i)
 
         targeted = np.flatnonzero(has_target[frame])
-        targets_2d = _project_points(view, targets[frame, targeted]) if len(targeted) else np.zeros((0, 2))
-        target_links.set_data(*_polyline(np.stack([joints_2d[targeted], targets_2d], 1)).T)
-        target_rings.set_data(targets_2d[:, 0], targets_2d[:, 1])
-        clock.set_text(f"frame {frame + 1}/{num_frames}  {frame / fps:5.2f} s")
+        if len(targeted):
+            targets_px = raster.to_pixels(_project_points(view, targets[frame, targeted]))
+            links = _clip_segments(np.stack([joints_px[targeted], targets_px], 1), low, high)
+            _draw_segments(draw, _dashes(links, dash_on, dash_off), _rgb(TARGET_COLOUR), link_width)
+            for x, y in np.clip(targets_px[np.isfinite(targets_px).all(-1)], low, high).tolist():
+                draw.ellipse(
+                    (x - ring_radius, y - ring_radius, x + ring_radius, y + ring_radius),
+                    outline=_rgb(TARGET_COLOUR),
+                    width=raster.width(TARGET_RING_EDGE_PT),
+                )
 
-        canvas.restore_region(background)
-        for artist in sorted(moving_artists, key=lambda a: a.get_zorder()):
-            if artist.get_visible():
-                figure.draw_artist(artist)
-        yield np.array(canvas.buffer_rgba())  # a contiguous copy: the canvas reuses its buffer
+        picture = image.reduce(factor) if factor > 1 else image
+        if title_box is not None:
+            picture.paste(text_colour, title_box, title_mask)
+        text = ImageDraw.Draw(picture)
+        clock = f"frame {frame + 1}/{num_frames}  {frame / fps:5.2f} s"
+        text.text((0.015 * size, 0.985 * size), clock, fill=text_colour, font=clock_font, anchor="ld")
+        yield np.asarray(picture)
 
 
 def _gif_palette() -> Image.Image:
     """A fixed GIF palette: every drawing colour blended with the white background at evenly spaced strengths.
 
-    Agg antialiasing and alpha produce almost only such blends, so nearest-colour mapping to this palette is
-    faithful, needs no look at the frames (they are streamed) and is fast.
+    Antialiased edges (supersampled and averaged down) and translucency produce almost only such blends, so
+    nearest-colour mapping to this palette is faithful, needs no look at the frames (they are streamed) and
+    is fast.
     """
     colours = [
         *CHAIN_COLOURS.values(),
@@ -741,7 +904,7 @@ def render_animation(
                 quality=MP4_QUALITY,
                 macro_block_size=MACRO_BLOCK,
                 ffmpeg_log_level="error",
-                output_params=["-preset", MP4_PRESET],
+                output_params=["-preset", MP4_PRESET, "-x264-params", MP4_X264_PARAMS],
             )
             try:  # not `with writer`: its __exit__ leaves ffmpeg running (and writing) after an error
                 for frame in frames:
