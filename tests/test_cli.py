@@ -101,3 +101,15 @@ def test_bad_input_exits_2_with_one_line_and_no_files(tmp_path, tiny_model_dir):
         and "unknown joint" in result.stderr
     )
     assert "Traceback" not in result.stderr and not out.exists()
+
+
+def test_progress_stays_off_a_pipe_and_with_quiet(tmp_path, tiny_model_dir):
+    """Progress bars go to a terminal only: stderr of a piped run holds no bar, with or without -q."""
+    for quiet in ([], ["-q"]):
+        result = subprocess.run(
+            [sys.executable, "-m", "maskcontrol", *quiet, "generate", "a person walks", "--length", "48",
+             "--model", str(tiny_model_dir), "--out", str(tmp_path / f"out{len(quiet)}"), "--no-video"],
+            capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert result.returncode == 0, result.stderr
+        assert "generating" not in result.stderr and "%|" not in result.stderr, result.stderr[-500:]

@@ -22,6 +22,11 @@ def _out(message: str) -> None:
     sys.stdout.write(message + "\n")
 
 
+def _err(message: str) -> None:
+    sys.stderr.write(message + "\n")
+    sys.stderr.flush()
+
+
 # ------------------------------------------------------------------------------------------------------------
 # motion files
 
@@ -103,7 +108,14 @@ def cmd_train(args: argparse.Namespace) -> None:
     }
     defaults.update({k: v for k, v in overrides.items() if v is not None})
     config = TrainConfig(seed=args.seed, **defaults)
-    metrics = fit(task, config, Path(args.model) / args.stage, resume=args.resume, distributed=env)
+    metrics = fit(
+        task,
+        config,
+        Path(args.model) / args.stage,
+        resume=args.resume,
+        distributed=env,
+        progress=not args.quiet,
+    )
     if env.is_main:
         _out("final validation: " + " ".join(f"{k}={v:.4g}" for k, v in metrics.items()))
 
@@ -120,6 +132,7 @@ def _output_options(args: argparse.Namespace) -> dict:
         "finish": not args.no_finish,
         "bvh": BvhOptions(args.bvh_fps, args.bvh_units),
         "device": args.device,
+        "progress": not args.quiet,
     }
 
 
@@ -163,7 +176,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         device=args.device,
         threads=args.threads,
         multimodality=args.multimodality,
-        progress=not args.no_progress,
+        progress=not (args.no_progress or args.quiet),
     )
     _out(result.to_markdown(details=False).rstrip())
     for path in (args.out, args.markdown):
@@ -228,7 +241,9 @@ def cmd_edit(args: argparse.Namespace) -> None:
 def cmd_data_synth(args: argparse.Namespace) -> None:
     from maskcontrol.data.synth.writer import synthesize_dataset
 
-    synthesize_dataset(Path(args.out), n=args.n, seed=args.seed, workers=args.workers)
+    synthesize_dataset(
+        Path(args.out), n=args.n, seed=args.seed, workers=args.workers, progress=not args.quiet
+    )
     _out(f"wrote {args.n} clips to {args.out}")
 
 
@@ -275,6 +290,7 @@ def cmd_bench(args: argparse.Namespace) -> None:
         seed=args.seed,
         out=args.out,
         markdown=args.markdown,
+        progress=None if args.quiet else _err,
     )
     _out(format_markdown(result))
     for path in (args.out, args.markdown):
@@ -326,6 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="maskcontrol", description="Controllable text-to-human-motion generation (MaskControl)."
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars or progress lines")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = commands.add_parser("convert", help="convert a motion between joints .npy, features .npy and .bvh")

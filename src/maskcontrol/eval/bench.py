@@ -39,7 +39,6 @@ import math
 import os
 import platform
 import re
-import sys
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
@@ -695,11 +694,6 @@ def machine_info() -> dict:
     }
 
 
-def _log(message: str) -> None:
-    sys.stderr.write(message + "\n")
-    sys.stderr.flush()
-
-
 def run_bench(
     pipe,
     samples: list[BenchSample],
@@ -713,7 +707,7 @@ def run_bench(
     seed: int = 0,
     info: dict | None = None,
     out: str | Path | None = None,
-    progress: Callable[[str], None] | None = _log,
+    progress: Callable[[str], None] | None = None,
 ) -> dict:
     """Benchmark `pipe` (a `MaskControlPipeline`) on `samples`; returns (and writes to `out` after every run)
     the JSON-ready result (see the module docstring and `format_markdown`)."""
@@ -960,7 +954,7 @@ def bench(
     seed: int = 0,
     out: str | Path | None = None,
     markdown: str | Path | None = None,
-    progress: Callable[[str], None] | None = _log,
+    progress: Callable[[str], None] | None = None,
 ) -> dict:
     """Load (or build) the model and the samples, run the benchmark, write JSON and Markdown; return the
     result."""
