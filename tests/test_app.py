@@ -258,7 +258,7 @@ def test_check_text_seed_schedule():
         with pytest.raises(InputError):
             check_seed(bad)
     assert check_schedule("fast") == "fast" and check_schedule("none") == "none"
-    with pytest.raises(InputError, match="fast, none"):
+    with pytest.raises(InputError, match="fast, accurate, none"):
         check_schedule("paper")
     assert check_schedule("paper", allow_paper=True) == "paper"
 
@@ -402,7 +402,10 @@ def test_generate_from_canvas_writes_files(tiny_app, tiny_model_dir):
     ):
         assert (folder / name).is_file() and (folder / name).stat().st_size > 0, name
     assert result.video == str(folder / "motion.mp4") and result.top_view == str(folder / "top_view.png")
-    assert [Path(f).name for f in result.files] == ["motion.bvh", "joints.npy", "report.json", "control.json"]
+    assert [Path(f).name for f in result.files] == [
+        "motion.bvh", "motion.glb", "motion.npz", "joints.npy", "report.json", "control.json",
+    ]  # fmt: skip
+    assert result.preview == str(folder / "motion.glb")
     assert np.load(folder / "joints.npy").shape == (48, 22, 3)
     report = json.loads((folder / "report.json").read_text())
     assert report["text"] == "a person walks forward" and report["length"] == 48 and report["seed"] == 3
@@ -469,7 +472,7 @@ def _bad_inputs(tmp_path: Path) -> list[tuple[dict, str]]:
         ({"text": "x" * 301}, "at most 300 characters"),
         ({"length": 30}, "40..196 frames"),
         ({"length": 12, "unit": "seconds"}, "40..196 frames"),
-        ({"schedule": "paper"}, "schedule must be one of fast, none"),
+        ({"schedule": "paper"}, "schedule must be one of fast, accurate, none"),
         ({"seed": -3}, "seed"),
         ({"preset": "nope"}, "unknown preset"),
         ({"points": [["pelvis", 0, 0, 9.0, ""]]}, "height"),

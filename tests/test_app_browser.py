@@ -167,6 +167,11 @@ TOLERANCE_M = 0.05  # a pixel or two of display rounding
 
 def _click_canvas(page, u: float, v: float) -> None:
     image = page.locator("#canvas img")
+    # The floor plan is an image the page loads after the layout: wait until it has its size.
+    page.wait_for_function(
+        "() => { const i = document.querySelector('#canvas img');"
+        " return i && i.complete && i.naturalWidth > 0; }"
+    )
     box = image.bounding_box()
     natural = page.evaluate("() => document.querySelector('#canvas img').naturalWidth")
     scale = box["width"] / natural

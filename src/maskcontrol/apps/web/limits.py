@@ -25,7 +25,9 @@ MAX_TARGETS = 2000  # (frame, joint) targets after merging canvas and uploads
 MAX_UPLOAD_BYTES = 2 * 1024 * 1024  # per uploaded file (also the server's max_file_size)
 MAX_SEED = 2**31 - 1
 HEIGHT_RANGE = (-0.5, 3.0)  # metres
-WEB_SCHEDULES = ("fast", "none")  # "paper" (~1,600 optimisation steps per motion) only with allow_paper
+# "accurate" is at most 300 decoder passes per motion (seconds); "paper" (~1,600 optimisation steps per
+# motion) only with allow_paper.
+WEB_SCHEDULES = ("fast", "accurate", "none")
 DEFAULT_LENGTH = 120
 MAX_TIMELINE_SECONDS = 30.0  # web cap on an uploaded timeline (the library allows 60 s)
 MAX_TIMELINE_ENTRIES = 12  # web cap: each entry costs one generation pass per window it is active in

@@ -7,7 +7,15 @@ from pathlib import Path
 from maskcontrol.motion import skeleton as sk
 
 ERROR_COLUMNS = ["joint", "targets", "mean (cm)", "max (cm)", "share > 20 cm", "share > 50 cm"]
-DOWNLOADS = ("motion.bvh", "joints.npy", "report.json", "control.json", "timeline.json")  # in this order
+DOWNLOADS = (  # in this order
+    "motion.bvh",
+    "motion.glb",
+    "motion.npz",
+    "joints.npy",
+    "report.json",
+    "control.json",
+    "timeline.json",
+)
 
 
 @dataclass
@@ -18,6 +26,7 @@ class GenerationResult:
     files: list[str]
     status: str
     folder: Path
+    preview: str | None = None  # motion.glb, for the 3D view
 
 
 def errors_table(control_error: dict) -> list[list]:
@@ -71,4 +80,5 @@ def generation_result(folder: Path, written: list[Path], report: dict) -> Genera
         downloads,
         status_line(report),
         folder,
+        str(by_name["motion.glb"]) if "motion.glb" in by_name else None,
     )

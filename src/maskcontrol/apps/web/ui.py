@@ -46,7 +46,7 @@ def _as_generate_event(generate: Callable, progress_bar) -> Callable:
 
     def on_generate(*values):
         r = generate(*values)
-        return r.video, r.top_view, r.errors, r.files, r.status
+        return r.video, r.top_view, r.preview, r.errors, r.files, r.status
 
     signature = inspect.signature(generate)
     parameters = [
@@ -113,9 +113,10 @@ def build_app(app: MaskControlApp) -> gr.Blocks:
             return gr.update()
         return round(number / sk.FPS, 2) if unit == "seconds" else int(round(number * sk.FPS))
 
-    schedules_help = "fast: a little logits optimisation (default); none: the control branch only" + (
-        "; paper: the authors' ~1,600 optimisation steps (slow)" if app.allow_paper else ""
-    )
+    schedules_help = (
+        "fast: a little logits optimisation (default); accurate: 7.5x more, for dense or many-joint "
+        "targets; none: the control branch only"
+    ) + ("; paper: the authors' ~1,600 optimisation steps (slow)" if app.allow_paper else "")
     with gr.Blocks(title="MaskControl", delete_cache=(1800, KEEP_RESULTS_S)) as demo:
         gr.Markdown(
             "## MaskControl: text-to-motion with joint control\n"
@@ -233,6 +234,12 @@ def build_app(app: MaskControlApp) -> gr.Blocks:
             top_view = gr.Image(
                 label="Top view with targets", interactive=False, type="filepath", elem_id="top-view"
             )
+            preview = gr.Model3D(
+                label="3D (motion.glb: the rig with its animation; drag to turn)",
+                interactive=False,
+                elem_id="preview",
+                clear_color=(0.95, 0.95, 0.95, 1.0),
+            )
         with gr.Row():
             errors = gr.Dataframe(
                 headers=ERROR_COLUMNS,
@@ -294,7 +301,7 @@ def build_app(app: MaskControlApp) -> gr.Blocks:
                 mode,
                 frame_mode,
             ],
-            [video, top_view, errors, files, status],
+            [video, top_view, preview, errors, files, status],
             api_name="generate",
             concurrency_id="generate",
         )
