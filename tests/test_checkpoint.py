@@ -1,5 +1,6 @@
 import dataclasses
 import json
+import os
 import random
 
 import numpy as np
@@ -233,3 +234,23 @@ def test_init_weights_from_fp16_component(tmp_path):
     other = dataclasses.replace(CFG.tokenizer, num_codes=CFG.tokenizer.num_codes * 2)
     with pytest.raises(InputError, match="differs in num_codes"):
         checkpoint.init_weights_from(MotionTokenizer(other), other, tmp_path / "tok")
+
+
+def test_saved_files_get_normal_permissions(tmp_path):
+    """Staging folders and safetensors' own files are private (0700/0600); what lands must read like any
+    other file the user writes (0666/0777 less the umask), e.g. so a bundled model is readable by others."""
+    old = os.umask(0o022)
+    try:
+        tok = trained_tokenizer()
+        folder = save_component(tok, tok.config, tmp_path / "tok")
+        save_component(tok, tok.config, folder)  # replacing an existing folder too
+        _, opt, sched = make_optimizer()
+        state = save_training_state(tmp_path / "state.pt", optimizer=opt, scheduler=sched, step=1)
+    finally:
+        os.umask(old)
+    assert folder.stat().st_mode & 0o777 == 0o755
+    assert {p.name: p.stat().st_mode & 0o777 for p in folder.iterdir()} == {
+        "config.json": 0o644,
+        "model.safetensors": 0o644,
+    }
+    assert state.stat().st_mode & 0o777 == 0o644

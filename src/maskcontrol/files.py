@@ -43,6 +43,16 @@ def _umask() -> int:
     return mask
 
 
+def normal_permissions(path: str | Path) -> None:
+    """Give `path` the permissions a new file (0666) or folder (0777) of the user gets, less the umask.
+
+    Temporary files and folders (and some writers, e.g. safetensors) are created private (0600/0700); a file
+    renamed into place from one should read like any other file the user writes.
+    """
+    path = Path(path)
+    os.chmod(path, (0o777 if path.is_dir() else 0o666) & ~_umask())
+
+
 @contextmanager
 def atomic_output(path: str | Path) -> Iterator[Path]:
     """Yield a unique temporary path beside `path` (same suffix, so writers that go by it still work).
@@ -61,7 +71,7 @@ def atomic_output(path: str | Path) -> Iterator[Path]:
     partial = Path(temp_name)
     try:
         yield partial
-        os.chmod(partial, 0o666 & ~_umask())
+        normal_permissions(partial)
         os.replace(partial, path)
     except BaseException:
         partial.unlink(missing_ok=True)

@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from maskcontrol.errors import InputError
-from maskcontrol.files import atomic_write, read_json
+from maskcontrol.files import atomic_write, normal_permissions, read_json
 from maskcontrol.motion.features import Normalizer
 
 CONFIG_NAME = "config.json"
@@ -74,7 +74,9 @@ def _write_component_files(
     metadata = {"component": type(module).__name__}
     safetensors.torch.save_file(state, str(folder / WEIGHTS_NAME), metadata=metadata)
     for name in (CONFIG_NAME, WEIGHTS_NAME):
+        normal_permissions(folder / name)
         _fsync_file(folder / name)
+    normal_permissions(folder)
     _fsync_dir(folder)
 
 
@@ -257,6 +259,7 @@ def save_training_state(
             torch.save(payload, f)
             f.flush()
             os.fsync(f.fileno())
+        normal_permissions(tmp)
         os.replace(tmp, path)
         _fsync_dir(path.parent)
     finally:
