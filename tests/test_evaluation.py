@@ -298,7 +298,7 @@ def test_head_height_objective_uses_gt_heights(dataset_dir, tiny_evaluator):
     header = result.to_markdown().splitlines()[4]
     assert header == (
         "| Method | Foot skate ↓ | Max acc ↓ | Constraint err ↓ | Unsuccessful ↓ | FID ↓ | "
-        "Diversity → | R-prec top-3 ↑ |"
+        "Diversity → | R-prec top-3 ↑ | s / motion |"
     )
 
 
@@ -337,7 +337,7 @@ def test_loop_on_the_tiny_model(tiny_pipeline, dataset_dir, tiny_evaluator, tmp_
     lines = result.to_markdown().splitlines()
     assert lines[4] == (
         "| Method | Joint | R-prec top-3 ↑ | FID ↓ | Diversity → | Foot skating ↓ | "
-        "Traj err (50cm) % ↓ | Loc err (50cm) % ↓ | Avg err (cm) ↓ |"
+        "Traj err (50cm) % ↓ | Loc err (50cm) % ↓ | Avg err (cm) ↓ | Bone len dev (cm) ↓ | s / motion |"
     )
     assert lines[6].startswith("| Real | - | ") and lines[7].startswith("| MaskControl | Pelvis | ")
     assert " ± " in lines[7]
@@ -373,6 +373,47 @@ def test_loop_on_the_tiny_model(tiny_pipeline, dataset_dir, tiny_evaluator, tmp_
     raw = evaluate(tiny_pipeline, square, None, schedule="none", finish=False, progress=False)
     assert raw.row("MaskControl").values["bone_length_deviation"][0] > 1e-3
     assert raw.settings["finish"] is False and hsi.settings["finish"] is True
+
+
+def test_compare_finish_pairs_rows_from_the_same_generations(tiny_pipeline, dataset_dir, tiny_evaluator):
+    both = evaluate(
+        tiny_pipeline,
+        "pelvis",
+        dataset_dir,
+        repeats=2,
+        limit=2,
+        density="5",
+        compare_finish=True,
+        evaluator=tiny_evaluator,
+        vectorizer=HashVectorizer(),
+        progress=False,
+    )
+    assert [r.name for r in both.rows] == ["Real", "MaskControl", "MaskControl (no rig solve)"]
+    finished, raw = both.row("MaskControl").values, both.row("MaskControl (no rig solve)").values
+    # The unfinished row is the decoder's motion of the same generation: what a separate --no-finish run of
+    # the same seeds measures, and not rigid; the finished one is.
+    alone = evaluate(
+        tiny_pipeline,
+        "pelvis",
+        dataset_dir,
+        repeats=2,
+        limit=2,
+        density="5",
+        finish=False,
+        evaluator=tiny_evaluator,
+        vectorizer=HashVectorizer(),
+        progress=False,
+    )
+    assert raw["avg_err"] == pytest.approx(alone.row("MaskControl").values["avg_err"], abs=1e-6)
+    assert raw["fid"] == pytest.approx(alone.row("MaskControl").values["fid"], rel=1e-4, abs=1e-6)
+    assert max(finished["bone_length_deviation"]) < 1e-4 < min(raw["bone_length_deviation"])
+    seconds = both.timings["generation_s_per_sample"]
+    assert 0 < seconds["MaskControl (no rig solve)"] < seconds["MaskControl"]
+    table = both.to_markdown(details=False)
+    assert "| s / motion |" in table and "| MaskControl (no rig solve) | Pelvis | " in table
+    assert "| Real | - | " in table and "(0.00)" in table  # by-construction values marked
+    with pytest.raises(InputError, match="needs the rig solve"):
+        evaluate(tiny_pipeline, "pelvis", dataset_dir, limit=1, finish=False, compare_finish=True)
 
 
 def test_logits_optimisation_lowers_the_control_error(tiny_pipeline, dataset_dir):

@@ -167,6 +167,7 @@ def cmd_evaluate(args: argparse.Namespace) -> None:
         batch_size=args.batch_size,
         schedule=args.schedule,
         finish=not args.no_finish,
+        compare_finish=args.compare_finish,
         seed=args.seed,
         split=args.split,
         out=args.out,
@@ -445,6 +446,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument(
         "--no-finish", action="store_true", help="measure the decoder's motion, without the rig solve"
+    )
+    p.add_argument(
+        "--compare-finish",
+        action="store_true",
+        help="also a row per method from the same motions before their rig solve (paired)",
     )
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", default=None, help="torch CPU threads (default: torch's)")

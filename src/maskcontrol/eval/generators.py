@@ -55,6 +55,9 @@ class GeneratedBatch:
 
     features: np.ndarray  # (B, T, 263) de-normalised, T >= max(lengths)
     joints: np.ndarray  # (B, T, 22, 3) metres
+    # The same generation before its rig solve (the decoder's motion), when one ran; and that solve's seconds.
+    unfinished: GeneratedBatch | None = None
+    finish_seconds: float = 0.0
 
 
 MotionGenerator = Callable[[GenerationRequest], Any]  # returns anything with .features and .joints
@@ -90,15 +93,16 @@ class PipelineGenerator:
             rig=canonical_rig() if request.finish else None,
             generator=generator,
         )
-        joints = result.joints.cpu().numpy()
+        decoded = GeneratedBatch(result.features.cpu().numpy(), result.decoded_joints.cpu().numpy())
         if not request.finish:
-            return GeneratedBatch(result.features.cpu().numpy(), joints)
+            return decoded
         # The evaluator reads features: those of the finished joints, as the files hold them.
-        features = np.zeros_like(result.features.cpu().numpy())
+        joints = result.joints.cpu().numpy()
+        features = np.zeros_like(decoded.features)
         for i, length in enumerate(request.lengths):
             computed = joints_to_features(joints[i, :length])[0]  # (length - 1, 263)
             features[i, : length - 1], features[i, length - 1] = computed, computed[-1]
-        return GeneratedBatch(features, joints)
+        return GeneratedBatch(features, joints, decoded, result.rig_solve_seconds)
 
 
 def ground_truth_generator(request: GenerationRequest) -> GeneratedBatch:

@@ -48,7 +48,7 @@ from maskcontrol.eval.conditions import (
 from maskcontrol.eval.evaluator import Evaluator
 from maskcontrol.eval.evaluator_loading import load_evaluator
 from maskcontrol.eval.generators import GenerationRequest, MotionGenerator, PipelineGenerator
-from maskcontrol.eval.protocols import REAL_ROW, Protocol, get_protocol
+from maskcontrol.eval.protocols import REAL_ROW, Protocol, get_protocol, unfinished_row_name
 from maskcontrol.eval.row_metrics import (
     R_PRECISION_BATCH,
     RowSamples,
@@ -98,6 +98,7 @@ def evaluate(
     density: str | None = None,
     schedule: str = "fast",
     finish: bool = True,
+    compare_finish: bool = False,
     evaluator: Evaluator | None = None,
     vectorizer: WordVectorizer | None = None,
     generator: MotionGenerator | None = None,
@@ -118,6 +119,8 @@ def evaluate(
         density: override the protocol's density (control protocols only).
         schedule: logits-optimisation schedule "fast" | "paper" | "none" (variants may fix their own).
         finish: the rig solve of every generated motion (the default path); False measures the decoder's.
+        compare_finish: also a row "<variant> (no rig solve)" per variant, from the same generations before
+            their rig solve (paired samples; its seconds leave the rig solve out). Needs `finish`.
         evaluator: an `evaluator.Evaluator` (its own normaliser); None skips FID / R-precision / MM-Dist /
             Diversity. vectorizer: its word vectors (default `MiniLMWordVectorizer`).
         generator: request -> (features, joints); default `PipelineGenerator(pipeline)`.
@@ -134,6 +137,8 @@ def evaluate(
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise InputError(f"seed must be a non-negative integer, got {seed!r}")
     schedule_from_name(schedule)
+    if compare_finish and not finish:
+        raise InputError("comparing with and without the rig solve needs the rig solve (finish)")
     for variant in protocol.variants:
         if variant.schedule is not None:
             schedule_from_name(variant.schedule)
@@ -164,10 +169,14 @@ def evaluate(
         notes.add("multimodality skipped: needs an evaluator and a dataset source")
 
     frames = sk.MAX_FRAMES
-    row_names = ([REAL_ROW] if has_gt else []) + [v.name for v in protocol.variants]
+    unfinished_rows = (
+        {v.name: unfinished_row_name(v.name) for v in protocol.variants} if compare_finish else {}
+    )
+    generated_rows = [n for v in protocol.variants for n in (v.name, unfinished_rows.get(v.name)) if n]
+    row_names = ([REAL_ROW] if has_gt else []) + generated_rows
     values: dict[str, dict[str, list[float]]] = {name: {} for name in row_names}
-    generation_seconds = {v.name: 0.0 for v in protocol.variants}
-    generated_samples = {v.name: 0 for v in protocol.variants}
+    generation_seconds = dict.fromkeys(generated_rows, 0.0)
+    generated_samples = dict.fromkeys(generated_rows, 0)
     seeds_used: list[list[int]] = []
     dropped = 0
     repeat_seconds = []
@@ -233,17 +242,27 @@ def evaluate(
                 )
                 t0 = time.perf_counter()
                 out = generator(request)
-                generation_seconds[variant.name] += time.perf_counter() - t0
-                generated_samples[variant.name] += b
-                joints = pad_frames(out.joints, frames, batch.lengths)  # (B, 196, 22, 3)
-                features = pad_frames(out.features, frames, batch.lengths)  # (B, 196, 263)
+                seconds = time.perf_counter() - t0
+                outputs = [(variant.name, out, seconds)]
+                if compare_finish:
+                    if getattr(out, "unfinished", None) is None:
+                        raise InputError("the generator gives no motion before its rig solve to compare with")
+                    outputs.append(
+                        (unfinished_rows[variant.name], out.unfinished, seconds - out.finish_seconds)
+                    )
+                for name, motion, motion_seconds in outputs:
+                    generation_seconds[name] += motion_seconds
+                    generated_samples[name] += b
+                    joints = pad_frames(motion.joints, frames, batch.lengths)  # (B, 196, 22, 3)
+                    features = pad_frames(motion.features, frames, batch.lengths)  # (B, 196, 263)
+                    row = rows[name]
+                    row.joints.append(joints)
+                    row.features.append(features)
+                    if tasks is not None:
+                        error, failed = hsi_measure(tasks, joints, batch.lengths)
+                        row.hsi_error.append(error)
+                        row.hsi_failed.append(failed)
                 row = rows[variant.name]
-                row.joints.append(joints)
-                row.features.append(features)
-                if tasks is not None:
-                    error, failed = hsi_measure(tasks, joints, batch.lengths)
-                    row.hsi_error.append(error)
-                    row.hsi_failed.append(failed)
                 first = len(lengths_all) - b  # index of the batch's first sample in this repeat
                 if "multimodality" in groups and text is not None and first < MULTIMODALITY_TEXTS:
                     row.mm_embeddings.append(_multimodality_embeddings(generator, request, text, frames))
@@ -298,6 +317,7 @@ def evaluate(
         "density": protocol.density,
         "schedule": schedule,
         "finish": finish,
+        "compare_finish": compare_finish,
         "variants": [asdict(v) for v in protocol.variants],
         "r_precision_batch": min(R_PRECISION_BATCH, len(lengths_all)),
         "foot_skating": "trimmed to each length (ProgMoGen), 0.05 m height, 0.5 m/s, 5-frame window",
@@ -407,6 +427,7 @@ def run_evaluation(
     batch_size=32,
     schedule: str = "fast",
     finish: bool = True,
+    compare_finish: bool = False,
     seed=0,
     split: str = "test",
     out: str | os.PathLike | None = None,
@@ -449,6 +470,7 @@ def run_evaluation(
         seed=seed,
         schedule=schedule,
         finish=finish,
+        compare_finish=compare_finish,
         evaluator=evaluator,
         vectorizer=vectorizer,
         multimodality=multimodality,

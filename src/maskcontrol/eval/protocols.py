@@ -53,6 +53,15 @@ TABLES = ("tab2", "tab3", "tab4", "tab5")
 METRIC_GROUPS = ("text", "control", "quality", "hsi", "multimodality")
 SOURCES = ("dataset", "prompts")
 REAL_ROW = "Real"  # the ground-truth row of a dataset source (its motions through the same metric code)
+# Metrics that are 0 for the Real row by construction: its FID is against itself, its targets are its own.
+REAL_BY_CONSTRUCTION = frozenset(
+    {"fid", "avg_err", "traj_fail_50cm", "loc_fail_50cm", "traj_fail_20cm", "loc_fail_20cm"}
+)
+
+
+def unfinished_row_name(variant: str) -> str:
+    """The row of a variant's motions before their rig solve (`evaluate(compare_finish=True)`)."""
+    return f"{variant} (no rig solve)"
 
 
 @dataclass(frozen=True)

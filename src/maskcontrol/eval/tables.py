@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from maskcontrol.eval import metrics as M
-from maskcontrol.eval.protocols import REAL_ROW, Protocol
+from maskcontrol.eval.protocols import REAL_BY_CONSTRUCTION, REAL_ROW, Protocol
 from maskcontrol.files import atomic_write
 
 __all__ = ["COLUMNS", "METRIC_UNITS", "EvaluationResult", "RowResult"]
@@ -49,6 +49,7 @@ COLUMNS: dict[str, list[tuple[str, str, float, int]]] = {
         ("Diversity →", "diversity", 1, 3),
         ("Foot skating ↓", "foot_skating", 1, 4), ("Traj err (50cm) % ↓", "traj_fail_50cm", 100, 2),
         ("Loc err (50cm) % ↓", "loc_fail_50cm", 100, 2), ("Avg err (cm) ↓", "avg_err", 100, 2),
+        ("Bone len dev (cm) ↓", "bone_length_deviation", 100, 2),
     ],
     "tab3": [
         ("R-prec top-1 ↑", "r_precision_top1", 1, 3), ("R-prec top-2 ↑", "r_precision_top2", 1, 3),
@@ -66,6 +67,7 @@ COLUMNS: dict[str, list[tuple[str, str, float, int]]] = {
         ("R-prec top-3 ↑", "r_precision_top3", 1, 3), ("FID ↓", "fid", 1, 3),
         ("Foot skat. ↓", "foot_skating", 1, 4), ("Traj err ↓", "traj_fail_50cm", 100, 2),
         ("Loc err ↓", "loc_fail_50cm", 100, 2), ("Avg err ↓", "avg_err", 100, 2),
+        ("Bone len dev (cm) ↓", "bone_length_deviation", 100, 2),
     ],
 }
 # Every metric, for the detail table and the JSON's units.
@@ -80,13 +82,22 @@ METRIC_UNITS: dict[str, str] = {
 # fmt: on
 
 
-def _cell(summary: dict[str, tuple[float, float]], metric: str, scale: float, decimals: int, ci: bool) -> str:
+def _cell(
+    summary: dict[str, tuple[float, float]],
+    metric: str,
+    scale: float,
+    decimals: int,
+    ci: bool,
+    by_construction: bool = False,
+) -> str:
     if metric not in summary:
         return "-"
     mean, half = summary[metric]
     if not math.isfinite(mean):
         return "n/a"
     text = f"{round(mean * scale, decimals) + 0.0:.{decimals}f}"  # + 0.0: no "-0.000"
+    if by_construction:  # a value that holds by definition (Real row FID, control errors): no interval
+        return f"({text})"
     return f"{text} ± {half * scale:.{decimals}f}" if ci and math.isfinite(half) else text
 
 
@@ -143,12 +154,10 @@ class EvaluationResult:
         p = self.protocol
         ci = self.repeats > 1
         columns = COLUMNS[p.table]
-        if p.table == "tab4":  # HSI-2/3 (prompt sources) have no text-motion columns
-            columns = [c for c in columns if any(c[1] in r.values for r in self.rows)]
-        if p.table == "tab2":
-            header = ["Method", "Joint"] + [c[0] for c in columns]
-        else:
-            header = ["Method"] + [c[0] for c in columns]
+        columns = [c for c in columns if any(c[1] in r.values for r in self.rows)]
+        per_sample = self.timings.get("generation_s_per_sample", {})
+        header = ["Method"] + (["Joint"] if p.table == "tab2" else []) + [c[0] for c in columns]
+        header += ["s / motion"] if per_sample else []
         s = self.settings
         lines = [
             f"### {p.title}",
@@ -166,8 +175,25 @@ class EvaluationResult:
             cells = [row.name]
             if p.table == "tab2":
                 cells.append("-" if row.name == REAL_ROW else p.joint_label)
-            cells += [_cell(summary, metric, scale, dec, ci) for _, metric, scale, dec in columns]
+            real = row.name == REAL_ROW
+            cells += [
+                _cell(summary, metric, scale, dec, ci, real and metric in REAL_BY_CONSTRUCTION)
+                for _, metric, scale, dec in columns
+            ]
+            if per_sample:
+                seconds = per_sample.get(row.name)
+                cells.append("-" if seconds is None else f"{seconds:.2f}")
             lines.append("| " + " | ".join(cells) + " |")
+        footnotes = []
+        if any(row.name == REAL_ROW for row in self.rows):
+            footnotes.append(
+                "Real row: values in parentheses are 0 by construction (FID against itself, control errors "
+                "against its own joints)."
+            )
+        if per_sample:
+            footnotes.append("s / motion: generation seconds per motion (batched), metrics not included.")
+        if footnotes:
+            lines += ["", " ".join(footnotes)]
         if details:
             metrics = [m for m in METRIC_UNITS if any(m in r.values for r in self.rows)]
             units = ", ".join(f"{m} {METRIC_UNITS[m]}" for m in metrics)
@@ -180,7 +206,10 @@ class EvaluationResult:
             ]
             for row in self.rows:
                 summary = row.summary()
-                cells = [row.name] + [_cell(summary, m, 1, 4, ci) for m in metrics]
+                real = row.name == REAL_ROW
+                cells = [row.name] + [
+                    _cell(summary, m, 1, 4, ci, real and m in REAL_BY_CONSTRUCTION) for m in metrics
+                ]
                 lines.append("| " + " | ".join(cells) + " |")
         if self.notes:
             lines += [""] + [f"- {note}" for note in self.notes]

@@ -17,6 +17,7 @@ joint control, objectives).
 from __future__ import annotations
 
 import functools
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -76,6 +77,7 @@ class GeneratedMotion:
     sampled_codes: Tensor
     lengths: Tensor  # (B,) frames
     rig_solution: RigSolution | None = None  # root, local rotations and contacts of the rig, when solved
+    rig_solve_seconds: float = 0.0  # wall time of step 5 (0 without a rig), e.g. for with/without timings
 
 
 def decode_latent(models: MotionModels, latent: Tensor, lengths: Tensor) -> tuple[Tensor, Tensor]:
@@ -283,11 +285,13 @@ def generate_motion(
         return GeneratedMotion(features, joints, joints, codes, lengths)
 
     # 5. The rig solve, at the rig's size.
+    started = time.perf_counter()
     solution = solve_rig(
         rig, joints * scale, features, lengths, control=rig_control, objective=rig_objective, config=rig_solve
     )
+    seconds = time.perf_counter() - started
     bar.close()
-    return GeneratedMotion(features, solution.joints, joints, codes, lengths, solution)
+    return GeneratedMotion(features, solution.joints, joints, codes, lengths, solution, seconds)
 
 
 def _scaled_objective(objective: Objective, scale: float, joints: Tensor, lengths: Tensor) -> Tensor:
