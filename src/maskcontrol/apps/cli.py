@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -16,6 +17,8 @@ from maskcontrol.errors import InputError, one_line
 logger = logging.getLogger("maskcontrol")
 
 Handler = Callable[[argparse.Namespace], None]
+MODEL_ENV = "MASKCONTROL_MODEL"  # the model folder of every command without --model, when set
+MODEL_HELP = f"model folder (default: ${MODEL_ENV} if set, else the bundled model)"
 
 
 def _out(message: str) -> None:
@@ -312,7 +315,7 @@ class _Parser(argparse.ArgumentParser):
 
 def _add_generation_options(p: argparse.ArgumentParser) -> None:
     """The options every generating command shares."""
-    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.add_argument("--model", default=None, help=MODEL_HELP)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--schedule", default="fast", help="logits optimisation: fast (default), accurate, paper or none"
@@ -364,7 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("demo", help="run the demo on the embedded example")
     p.add_argument("--out", default="demo_output", help="output folder")
     p.add_argument("--example", default="examples", help="the examples folder")
-    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.add_argument("--model", default=None, help=MODEL_HELP)
     p.set_defaults(handler=cmd_demo)
 
     p = commands.add_parser(
@@ -426,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
         "all22, tab5, upper_body_edit, hsi_head_height, hsi_barrier, hsi_square",
     )
     p.add_argument("--data", required=True, help="a dataset folder in the HumanML3D layout")
-    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.add_argument("--model", default=None, help=MODEL_HELP)
     p.add_argument("--repeats", default=None, help="passes over the split (default: the protocol's, 10)")
     p.add_argument("--density", default=None, help="1, 2, 5, 25%%, all or mixed (default: the protocol's)")
     p.add_argument("--limit", default=None, help="only the first N samples (smoke runs)")
@@ -457,7 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=cmd_evaluate)
 
     p = commands.add_parser("app", help="serve the web app (Gradio) on this machine")
-    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.add_argument("--model", default=None, help=MODEL_HELP)
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
     p.add_argument("--port", type=int, default=7860)
     p.add_argument("--max-queue", type=int, default=32, help="requests that may wait in the queue")
@@ -468,7 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser(
         "serve", help="serve a local HTTP JSON API that keeps the model loaded (POST /generate, /docs)"
     )
-    p.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    p.add_argument("--model", default=None, help=MODEL_HELP)
     p.add_argument(
         "--host",
         default="127.0.0.1",
@@ -533,7 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
         "bench", help="benchmark speed and control precision of the optimisation schedules"
     )
     source = p.add_mutually_exclusive_group()
-    source.add_argument("--model", default=None, help="model folder (default: the bundled model)")
+    source.add_argument("--model", default=None, help=MODEL_HELP)
     source.add_argument(
         "--preset",
         default=None,
@@ -576,6 +579,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "model", "") is None and os.environ.get(MODEL_ENV):
+        args.model = os.environ[MODEL_ENV]  # e.g. your own trained model for every command
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(message)s")
     handler: Handler = args.handler
     try:
