@@ -25,8 +25,8 @@ test: $(STAMP)
 	$(PY) -m pytest
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check src tests scripts
-	$(VENV)/bin/ruff format --check src tests scripts
+	$(VENV)/bin/ruff check src tests scripts integrations
+	$(VENV)/bin/ruff format --check src tests scripts integrations
 
 bench: $(STAMP)
 	$(VENV)/bin/maskcontrol bench --out BENCHMARKS.json

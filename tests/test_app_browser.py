@@ -9,6 +9,7 @@ is missing, unless MASKCONTROL_REQUIRE_BROWSER=1 (CI), where that is a failure.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
@@ -19,6 +20,7 @@ import time
 import urllib.request
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -26,7 +28,9 @@ CHROMIUM = os.environ.get("MASKCONTROL_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = [
     "--headless",
     "--no-sandbox",
-    "--disable-gpu",
+    # WebGL in software (no GPU here), for the 3D preview; chromium refuses SwiftShader WebGL unless told.
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
     "--disable-quic",
     "--no-first-run",
     "--disable-background-networking",
@@ -129,6 +133,22 @@ def app_server(playwright_api, tiny_model_dir, tmp_path_factory):
         log.close()
 
 
+def _preview_drawn_pixels(page, timeout_s: float = 60.0) -> int:
+    """Pixels of the 3D preview's canvas that differ from its flat background, once the viewer has drawn."""
+    from PIL import Image
+
+    canvas = page.locator("#preview canvas").first
+    canvas.wait_for(state="visible")
+    deadline = time.monotonic() + timeout_s
+    while True:
+        image = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB"), dtype=np.int16)
+        background = np.median(image.reshape(-1, 3), axis=0)
+        drawn = int((np.abs(image - background).sum(axis=-1) > 60).sum())
+        if drawn > 200 or time.monotonic() > deadline:
+            return drawn
+        time.sleep(1.0)
+
+
 @pytest.fixture
 def screenshots(tmp_path) -> Path:
     folder = Path(os.environ.get("MASKCONTROL_SCREENSHOTS") or tmp_path / "screenshots")
@@ -207,7 +227,9 @@ def test_draw_path_generate_and_download(page, screenshots, app_server):
 
     hrefs = [a.get_attribute("href") for a in page.locator("#downloads a[href]").all()]
     links = {href.rsplit("/", 1)[-1]: href for href in hrefs}
-    assert {"motion.bvh", "joints.npy", "report.json", "control.json"} <= set(links), links
+    expected = {"motion.bvh", "motion.glb", "motion.npz", "joints.npy", "report.json", "control.json"}
+    assert expected <= set(links), links
+    assert _preview_drawn_pixels(page) > 200  # the glb's rig drawn in the 3D view (its background is flat)
     bvh = page.request.get(links["motion.bvh"])
     assert bvh.ok and bvh.text().startswith("HIERARCHY")
     control = json.loads(page.request.get(links["control.json"]).text())
