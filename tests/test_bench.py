@@ -105,9 +105,10 @@ def test_bench_cli_writes_json_and_markdown(tmp_path, tiny_model_dir, tiny_data,
             assert _finite_positive(run["seconds_per_motion"]) and run["cpu_seconds_per_motion"] >= 0
             assert run["peak_mb"] is None or math.isfinite(run["peak_mb"])
             share = run["breakdown"]["share"]
-            assert set(share) == {"transformer", "decoder", "kinematics", "other"}
+            assert set(share) == {"transformer", "decoder", "kinematics", "rig_solve", "other"}
             assert all(0 <= v <= 1 + 1e-6 for v in share.values()) and sum(share.values()) <= 1 + 1e-6
             assert run["breakdown"]["seconds_per_motion"]["transformer"] > 0
+            assert run["breakdown"]["seconds_per_motion"]["rig_solve"] > 0  # the rig solve runs by default
     # Batch 1 of a guided schedule: errors measured, the decoder ran forward and backward.
     for name in ("paper", "fast"):
         errors = runs[name]["batch_1"]["errors"]
@@ -123,6 +124,7 @@ def test_bench_cli_writes_json_and_markdown(tmp_path, tiny_model_dir, tiny_data,
     assert "min_speedup_batch_1" in result["summary"]
     table = md.read_text()
     assert "| sparse_pelvis | fast |" in table and "| uncontrolled |" in table
+    assert "rig solve included" in table and result["settings"]["finish"] is True
     assert "| sparse_pelvis | fast |" in capsys.readouterr().out
 
 

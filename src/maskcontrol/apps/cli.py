@@ -292,6 +292,7 @@ def cmd_bench(args: argparse.Namespace) -> None:
         threads=args.threads,
         device=args.device,
         seed=args.seed,
+        finish=not args.no_finish,
         out=args.out,
         markdown=args.markdown,
         progress=None if args.quiet else _err,
@@ -572,6 +573,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="write the result JSON here (updated after every run)")
     p.add_argument("--markdown", default=None, help="write the Markdown table here")
+    p.add_argument("--no-finish", action="store_true", help="time generation without the rig solve")
     p.set_defaults(handler=cmd_bench)
     return parser
 

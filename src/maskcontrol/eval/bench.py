@@ -10,7 +10,8 @@ model, the same prompts, the same control targets and the same random seeds:
   measured      seconds per motion at batch 1 (every sample once) and at larger batches (`batch_repeats`
                 calls), peak memory growth, control errors (average cm, % of locations over 50 cm / 20 cm),
                 and the share of the time spent in the transformers, the motion decoder and the kinematics
-                (`features_to_joints`), forward and backward; plus uncontrolled generation speed.
+                (`features_to_joints`), forward and backward, and the rig solve (on by default, as in the
+                pipeline; `finish=False` leaves it out); plus uncontrolled generation speed.
 
 Targets come from the ground-truth joints of the data's test split (the first `length` frames of clips at
 least that long), or, without a data folder, from procedurally synthesized clips (`maskcontrol.data.synth`). A
@@ -72,6 +73,7 @@ from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import features_to_joints, humanml3d_normalizer
+from maskcontrol.motion.rig import Rig, canonical_rig
 
 BENCH_FORMAT = 1
 DEFAULT_CASES = ("sparse_pelvis", "dense_pelvis", "multi_joint")
@@ -85,7 +87,9 @@ COMPONENTS = (
     "decoder_backward",
     "kinematics_forward",
     "kinematics_backward",
+    "rig_solve",
 )
+SHARE_GROUPS = ("transformer", "decoder", "kinematics", "rig_solve", "other")
 
 
 # ---------------------------------------------------------------------------------------------------- cases
@@ -504,13 +508,19 @@ def _batches(
     return out
 
 
-def _generate(models: MotionModels, item: _Batch, schedule: OptimizationSchedule | str, device: torch.device):
+def _generate(
+    models: MotionModels,
+    item: _Batch,
+    schedule: OptimizationSchedule | str,
+    device: torch.device,
+    rig: Rig | None,
+):
     generator = torch.Generator(device=device).manual_seed(item.seed)
     if device.type == "cuda":
         torch.cuda.synchronize()
     start, cpu_start = time.perf_counter(), time.process_time()
     out = generate_motion(
-        models, item.cond, item.lengths, control=item.control, schedule=schedule, generator=generator
+        models, item.cond, item.lengths, control=item.control, schedule=schedule, rig=rig, generator=generator
     )
     if device.type == "cuda":
         torch.cuda.synchronize()
@@ -546,6 +556,7 @@ def _measure(
     items: list[_Batch],
     schedule: OptimizationSchedule | str,
     device: torch.device,
+    rig: Rig | None,
     *,
     with_errors: bool,
 ) -> dict:
@@ -554,10 +565,12 @@ def _measure(
     times, cpu_times, outputs = [], [], []
     with peak_memory(device) as memory, instrument(models, device) as clock:
         for item in items:
-            seconds, cpu_seconds, out = _generate(models, item, schedule, device)
+            seconds, cpu_seconds, out = _generate(models, item, schedule, device, rig)
             times.append(seconds)
             cpu_times.append(cpu_seconds)
             outputs.append(out)
+            if out.rig_solution is not None:
+                clock.add("rig_solve", out.rig_solve_seconds)
     total = float(sum(times))
     result = {
         "motions": motions,
@@ -575,17 +588,23 @@ def _measure(
     return result
 
 
-def _component_split(clock: _Clock, total: float, motions: int) -> dict:
-    seconds = {k: clock.seconds.get(k, 0.0) for k in COMPONENTS}
+def _shares_of(seconds: dict[str, float], total: float) -> dict[str, float]:
+    """Share of the total time per SHARE_GROUPS entry, from the COMPONENTS' seconds."""
     groups = {
         "transformer": seconds["transformer"] + seconds["control_branch"] + seconds["residual"],
         "decoder": seconds["decoder_forward"] + seconds["decoder_backward"],
         "kinematics": seconds["kinematics_forward"] + seconds["kinematics_backward"],
+        "rig_solve": seconds["rig_solve"],
     }
     groups["other"] = max(0.0, total - sum(groups.values()))
+    return {k: (v / total if total > 0 else 0.0) for k, v in groups.items()}
+
+
+def _component_split(clock: _Clock, total: float, motions: int) -> dict:
+    seconds = {k: clock.seconds.get(k, 0.0) for k in COMPONENTS}
     return {
         "seconds_per_motion": {k: v / motions for k, v in seconds.items()},
-        "share": {k: (v / total if total > 0 else 0.0) for k, v in groups.items()},
+        "share": _shares_of(seconds, total),
         "decoder_calls_forward": int(clock.calls.get("decoder_forward", 0)),
         "decoder_calls_backward": int(clock.calls.get("decoder_backward", 0)),
     }
@@ -609,14 +628,15 @@ def _extrapolated(
     scale: float,
     device: torch.device,
     steps: int,
+    rig: Rig | None,
 ) -> dict:
     """Time of a fixed-length schedule (no early stop) from runs at `scale` and at 0 iterations, extrapolated
     linearly in the iteration count (errors are not measured)."""
     small = scaled_schedule(schedule, scale)
     zero = scaled_schedule(schedule, 0.0)
     effective = _iterations(small, steps) / max(1, _iterations(schedule, steps))
-    at_zero = _measure(models, items, zero, device, with_errors=False)
-    at_scale = _measure(models, items, small, device, with_errors=False)
+    at_zero = _measure(models, items, zero, device, rig, with_errors=False)
+    at_scale = _measure(models, items, small, device, rig, with_errors=False)
 
     def line(a: float, b: float) -> float:
         return a + (b - a) / effective
@@ -632,17 +652,7 @@ def _extrapolated(
     )
     before, after = at_zero["breakdown"]["seconds_per_motion"], at_scale["breakdown"]["seconds_per_motion"]
     split = {k: line(before[k], after[k]) for k in COMPONENTS}
-    total = out["seconds_per_motion"]
-    groups = {
-        "transformer": split["transformer"] + split["control_branch"] + split["residual"],
-        "decoder": split["decoder_forward"] + split["decoder_backward"],
-        "kinematics": split["kinematics_forward"] + split["kinematics_backward"],
-    }
-    groups["other"] = max(0.0, total - sum(groups.values()))
-    out["breakdown"] = {
-        "seconds_per_motion": split,
-        "share": {k: v / total if total > 0 else 0.0 for k, v in groups.items()},
-    }
+    out["breakdown"] = {"seconds_per_motion": split, "share": _shares_of(split, out["seconds_per_motion"])}
     out["extrapolated"] = {
         "scale": effective,
         "from_seconds_per_motion": [at_zero["seconds_per_motion"], at_scale["seconds_per_motion"]],
@@ -657,6 +667,7 @@ def _warm_up(
     batch: int,
     seed: int,
     device: torch.device,
+    rig: Rig | None,
 ) -> None:
     """One untimed uncontrolled and one briefly optimised controlled call (allocator and kernel caches)."""
     masks = [torch.zeros(s.length, sk.NUM_JOINTS, dtype=torch.bool) for s in samples]
@@ -664,8 +675,8 @@ def _warm_up(
         mask[:, sk.PELVIS] = True
     items = _batches(samples, cond, masks, batch, 1, seed, device)[:1]
     brief = OptimizationSchedule(LogitsOptimization((1,)), LatentOptimization(3, "lbfgs"))
-    _generate(models, dataclasses.replace(items[0], control=None), "none", device)
-    _generate(models, items[0], brief, device)
+    _generate(models, dataclasses.replace(items[0], control=None), "none", device, rig)
+    _generate(models, items[0], brief, device, rig)
 
 
 # ---------------------------------------------------------------------------------------------------- bench
@@ -704,13 +715,15 @@ def run_bench(
     batch_repeats: int = 1,
     paper_batch_scale: float = 1.0,
     uncontrolled: bool = True,
+    finish: bool = True,
     seed: int = 0,
     info: dict | None = None,
     out: str | Path | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict:
     """Benchmark `pipe` (a `MaskControlPipeline`) on `samples`; returns (and writes to `out` after every run)
-    the JSON-ready result (see the module docstring and `format_markdown`)."""
+    the JSON-ready result (see the module docstring and `format_markdown`). `finish`: every generation ends
+    with the rig solve on the canonical rig, as the pipeline's does (False: the decoder's motion)."""
     cases = list(cases) if cases is not None else parse_cases(None)
     schedules = parse_schedules(list(schedules))
     batch_sizes = parse_batch_sizes(list(batch_sizes))
@@ -720,6 +733,7 @@ def run_bench(
         raise InputError(f"paper_batch_scale must be in (0, 1], got {paper_batch_scale}")
     device = pipe.device
     models = pipe.models
+    rig = canonical_rig() if finish else None
     say = progress or (lambda message: None)
     cond, text_info = encode_prompts(pipe, [s.text for s in samples], seed=seed)
     generator = torch.Generator().manual_seed(seed)
@@ -744,6 +758,7 @@ def run_bench(
             "batch_sizes": batch_sizes,
             "batch_repeats": batch_repeats,
             "paper_batch_scale": paper_batch_scale,
+            "finish": finish,
             "seed": seed,
             "device": str(device),
         },
@@ -778,13 +793,13 @@ def run_bench(
 
     for batch in batch_sizes:
         say(f"batch {batch}: warming up")
-        _warm_up(models, samples, cond, batch, seed, device)
+        _warm_up(models, samples, cond, batch, seed, device, rig)
         if uncontrolled:
             items = [
                 dataclasses.replace(item, control=None)
                 for item in _batches(samples, cond, None, batch, batch_repeats, seed, device)
             ]
-            entry = _measure(models, items, "none", device, with_errors=False)
+            entry = _measure(models, items, "none", device, rig, with_errors=False)
             result["uncontrolled"][f"batch_{batch}"] = entry
             say(f"uncontrolled batch {batch}: {entry['seconds_per_motion']:.3f} s/motion")
             save()
@@ -793,9 +808,9 @@ def run_bench(
             for name in schedules:
                 schedule = SCHEDULES[name]
                 if name == "paper" and batch > 1 and paper_batch_scale < 1 and schedule.tolerance == 0:
-                    entry = _extrapolated(models, items, schedule, paper_batch_scale, device, steps)
+                    entry = _extrapolated(models, items, schedule, paper_batch_scale, device, steps, rig)
                 else:
-                    entry = _measure(models, items, schedule, device, with_errors=True)
+                    entry = _measure(models, items, schedule, device, rig, with_errors=True)
                 result["results"][case.name][name][f"batch_{batch}"] = entry
                 errors = entry.get("errors")
                 error_text = f", avg err {errors['avg_err_cm']:.2f} cm" if errors else " (extrapolated)"
@@ -863,7 +878,7 @@ def _shares(run: dict | None) -> str:
     share = ((run or {}).get("breakdown") or {}).get("share")
     if not share:
         return "–"
-    return " / ".join(f"{100 * share[k]:.0f}" for k in ("transformer", "decoder", "kinematics", "other"))
+    return " / ".join(f"{100 * share.get(k, 0.0):.0f}" for k in SHARE_GROUPS)
 
 
 def _seconds(run: dict | None) -> str:
@@ -881,7 +896,8 @@ def format_markdown(result: dict) -> str:
         f"Model: {model.get('source', '?')} (decoder width {model['tokenizer_width']}, transformer "
         f"{model['transformer_layers']}x{model['transformer_width']}){weights}; {result['data']['samples']} "
         f"samples, lengths {result['data']['lengths']}; {machine['cpu'] or 'cpu ?'}, "
-        f"{machine['torch_threads']} threads, torch {machine['torch']}.",
+        f"{machine['torch_threads']} threads, torch {machine['torch']}; "
+        + ("rig solve included." if result["settings"].get("finish", True) else "no rig solve."),
         "",
     ]
     tags = [b.replace("batch_", "b") for b in batches]
@@ -895,7 +911,7 @@ def format_markdown(result: dict) -> str:
         "> 50 cm %",
         "> 20 cm %",
         *(f"peak MiB {t}" for t in tags),
-        f"transformer / decoder / kinematics / other % ({tags[0]})",
+        f"transformer / decoder / kinematics / rig solve / other % ({tags[0]})",
     ]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     first = batches[0]
@@ -952,6 +968,7 @@ def bench(
     threads: int | None = None,
     device: str = "cpu",
     seed: int = 0,
+    finish: bool = True,
     out: str | Path | None = None,
     markdown: str | Path | None = None,
     progress: Callable[[str], None] | None = None,
@@ -996,6 +1013,7 @@ def bench(
         batch_sizes=sizes,
         batch_repeats=batch_repeats,
         paper_batch_scale=paper_batch_scale,
+        finish=finish,
         seed=seed,
         info=info,
         out=out,
