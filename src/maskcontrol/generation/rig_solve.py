@@ -50,6 +50,10 @@ class RigSolveConfig(Config):
     """Weights of the rig solve's terms (squared metres per frame unless said) and its budget."""
 
     iterations: int = 60  # L-BFGS objective evaluations
+    # L-BFGS curvature pairs per motion. The step's cost is memory-bound in history x (T x 135) variables: 10
+    # pairs reach the targets, contacts and skating of 30 (zigzag demo, 8 seeds: 0.17 vs 0.19 cm, skating
+    # 0.020) in 60 % of the time.
+    history: int = 10
     position_weight: float = 1.0  # mean squared distance to the generated joints
     velocity_weight: float = 4.0  # mean squared difference of the joints' frame-to-frame motion
     target_weight: float = 1000.0  # the joint-target loss (weighted mean squared distance to the targets)
@@ -62,6 +66,8 @@ class RigSolveConfig(Config):
     def __post_init__(self) -> None:
         if self.iterations < 0:
             raise ValueError("iterations must be non-negative")
+        if self.history < 1:
+            raise ValueError("history must be at least 1")
         weights = [getattr(self, name) for name in self.__dataclass_fields__ if name.endswith("_weight")]
         if any(w < 0 for w in weights):
             raise ValueError("rig-solve weights must be non-negative")
@@ -158,7 +164,7 @@ def solve_rig(
             loss = loss + config.objective_weight * objective(positions, lengths)
         return loss, errors
 
-    solved = minimize_lbfgs(start, objective_fn, config.iterations)
+    solved = minimize_lbfgs(start, objective_fn, config.iterations, history=config.history)
     with torch.no_grad():
         positions, six = pose(solved)
     rotations = cont6d_to_matrix(six)
