@@ -95,6 +95,33 @@ def control_report(joints: np.ndarray, signal: ControlSignal | None) -> dict:
     }
 
 
+def motion_report(
+    joints: np.ndarray,
+    sample: MotionSample,
+    signal: ControlSignal | None,
+    objective: Objective | None,
+    before: np.ndarray | None = None,
+) -> dict:
+    """The report entries of the motion a user gets, `joints` (T, 22, 3) (the files' motion) of `sample`:
+    frames, whether the rig solve ran, bone-length deviation, control errors (and before the rig solve),
+    unmet targets, objective values (and, given the motion `before` optimisation, before)."""
+    report: dict = {
+        "frames": len(joints),
+        "rig_solve": sample.rig_motion is not None,
+        "bone_length_deviation_m": round(bone_length_deviation(joints[None]), 6),
+        "control_error": control_report(joints, signal),
+    }
+    if signal is not None:
+        report["unmet_targets"] = unmet_targets(joints, signal)
+        if sample.rig_motion is not None:
+            report["control_error_before_rig_solve"] = control_report(sample.decoded_joints, signal)
+    if objective is not None:
+        report["objective"] = {"after": objective_values(objective, joints)}
+        if before is not None:
+            report["objective"]["before_optimisation"] = objective_values(objective, before)
+    return report
+
+
 def check_out_dir(out_dir: str | Path) -> Path:
     """InputError unless `out_dir` is a folder or can become one (checked before anything is generated)."""
     out_dir = Path(out_dir)
@@ -184,21 +211,10 @@ def write_motion_folder(
     )
     report = {
         **report,
-        "frames": len(joints),
-        "rig_solve": rig_motion is not None,
         "skeleton": None if rig_motion is None else list(rig_motion.rig.names),
         "bvh": {"fps": bvh.fps, "units": bvh.units, "rotation_order": bvh.rotation_order},
-        "bone_length_deviation_m": round(bone_length_deviation(joints[None]), 6),
-        "control_error": control_report(joints, signal),
+        **motion_report(joints, sample, signal, objective, before),
     }
-    if signal is not None:
-        report["unmet_targets"] = unmet_targets(joints, signal)
-        if rig_motion is not None:
-            report["control_error_before_rig_solve"] = control_report(sample.decoded_joints, signal)
-    if objective is not None:
-        report["objective"] = {"after": objective_values(objective, joints)}
-        if before is not None:
-            report["objective"]["before_optimisation"] = objective_values(objective, before)
     atomic_write(path_of("report.json"), json.dumps(report, indent=2) + "\n")
     return written
 

@@ -51,17 +51,16 @@ from pydantic import BaseModel, ConfigDict, Field
 from pydantic_core import to_json
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from maskcontrol.apps.folders import BvhOptions, control_report, model_label, unmet_targets
+from maskcontrol.apps.folders import BvhOptions, model_label, motion_report
 from maskcontrol.apps.web import limits
 from maskcontrol.errors import InputError, one_line
 from maskcontrol.generation.control import ControlSignal, check_reachable, control_from_spec, validate_length
-from maskcontrol.generation.objectives import Objective, objective_from_spec, objective_values
+from maskcontrol.generation.objectives import Objective, objective_from_spec
 from maskcontrol.generation.pipeline import MaskControlPipeline, MotionSample, validate_text
 from maskcontrol.generation.timeline import TimelineSpec, generate_timeline, parse_timeline
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.bvh import format_bvh, resample_joints
 from maskcontrol.motion.gltf import rig_glb_bytes
-from maskcontrol.motion.quality import bone_length_deviation
 from maskcontrol.motion.rig import canonical_rig, rig_bvh_text, write_rig_npz
 
 logger = logging.getLogger(__name__)
@@ -611,20 +610,10 @@ class MotionServer:
             joints = rig_motion.joints()  # (T, 22, 3): exactly what the BVH and the npz give
         else:
             joints = np.asarray(sample.joints, dtype=np.float64)
-        signal = plan.signal
         report: dict[str, Any] = {
             **generated.report,
-            "frames": len(joints),
-            "rig_solve": rig_motion is not None,
-            "bone_length_deviation_m": round(bone_length_deviation(joints[None]), 6),
-            "control_error": control_report(joints, signal),
+            **motion_report(joints, sample, plan.signal, plan.objective),
         }
-        if signal is not None:
-            report["unmet_targets"] = unmet_targets(joints, signal)
-            if rig_motion is not None:
-                report["control_error_before_rig_solve"] = control_report(sample.decoded_joints, signal)
-        if plan.objective is not None:
-            report["objective"] = {"after": objective_values(plan.objective, joints)}
         payload: dict[str, Any] = {"frames": len(joints), "fps": float(sk.FPS)}
         payload.update(
             dict.fromkeys(MOTION_FIELDS)
