@@ -376,34 +376,20 @@ def test_loop_on_the_tiny_model(tiny_pipeline, dataset_dir, tiny_evaluator, tmp_
 
 
 def test_compare_finish_pairs_rows_from_the_same_generations(tiny_pipeline, dataset_dir, tiny_evaluator):
-    both = evaluate(
-        tiny_pipeline,
-        "pelvis",
-        dataset_dir,
+    common = dict(
         repeats=2,
         limit=2,
         density="5",
-        compare_finish=True,
         evaluator=tiny_evaluator,
         vectorizer=HashVectorizer(),
         progress=False,
     )
+    both = evaluate(tiny_pipeline, "pelvis", dataset_dir, compare_finish=True, **common)
     assert [r.name for r in both.rows] == ["Real", "MaskControl", "MaskControl (no rig solve)"]
     finished, raw = both.row("MaskControl").values, both.row("MaskControl (no rig solve)").values
     # The unfinished row is the decoder's motion of the same generation: what a separate --no-finish run of
     # the same seeds measures, and not rigid; the finished one is.
-    alone = evaluate(
-        tiny_pipeline,
-        "pelvis",
-        dataset_dir,
-        repeats=2,
-        limit=2,
-        density="5",
-        finish=False,
-        evaluator=tiny_evaluator,
-        vectorizer=HashVectorizer(),
-        progress=False,
-    )
+    alone = evaluate(tiny_pipeline, "pelvis", dataset_dir, finish=False, **common)
     assert raw["avg_err"] == pytest.approx(alone.row("MaskControl").values["avg_err"], abs=1e-6)
     assert raw["fid"] == pytest.approx(alone.row("MaskControl").values["fid"], rel=1e-4, abs=1e-6)
     assert max(finished["bone_length_deviation"]) < 1e-4 < min(raw["bone_length_deviation"])
