@@ -165,13 +165,16 @@ def _clean_name(name: str) -> str:
 def forward_kinematics(rig_offsets: Tensor, root: Tensor, rotations: Tensor) -> tuple[Tensor, Tensor]:
     """Joint positions (..., 22, 3) and world rotations (..., 22, 3, 3) of local rotations (..., 22, 3, 3) and
     root translations (..., 3) on a rig with rest offsets (22, 3)."""
+    # One unbind instead of a slice per joint: each slice's backward would write a zero tensor of the full
+    # (..., 22, 3, 3) size, 22 times per gradient.
+    local = rotations.unbind(-3)  # 22 x (..., 3, 3)
+    offsets = rig_offsets.to(rotations.dtype)[:, :, None].unbind(0)  # 22 x (3, 1)
     positions: list[Tensor] = [root]
-    world: list[Tensor] = [rotations[..., 0, :, :]]
-    offsets = rig_offsets.to(rotations.dtype)
+    world: list[Tensor] = [local[0]]
     for joint in range(1, sk.NUM_JOINTS):
         parent = sk.PARENTS[joint]
-        positions.append(positions[parent] + (world[parent] @ offsets[joint][:, None])[..., 0])
-        world.append(world[parent] @ rotations[..., joint, :, :])
+        positions.append(positions[parent] + (world[parent] @ offsets[joint])[..., 0])
+        world.append(world[parent] @ local[joint])
     return torch.stack(positions, dim=-2), torch.stack(world, dim=-3)
 
 
