@@ -70,7 +70,7 @@ def check_folder(folder, *, prefix="") -> dict:
 def test_canonical_rig_reproduces_the_real_clip(real_joints):
     rig = canonical_rig()
     root, rotations = fit_rig(rig, torch.as_tensor(real_joints))
-    positions, _ = forward_kinematics(torch.as_tensor(rig.offsets), root, rotations)
+    positions = forward_kinematics(torch.as_tensor(rig.offsets), root, rotations)
     assert (positions.numpy() - real_joints).max() < 2e-5 and np.abs(
         positions.numpy() - real_joints
     ).max() < 2e-5

@@ -235,7 +235,7 @@ def test_generate_over_a_socket(base_url, server):
     assert positions.shape == (LENGTH, 22, 3) and quats.shape == (LENGTH, 22, 4) and root.shape == (LENGTH, 3)
     assert np.array(out["foot_contacts"]).shape == (LENGTH, 4)
     np.testing.assert_allclose(np.linalg.norm(quats, axis=-1), 1.0, atol=1e-5)
-    fk, _ = forward_kinematics(
+    fk = forward_kinematics(
         torch.as_tensor(np.array(out["offsets"])),
         torch.as_tensor(root),
         quat_to_matrix(torch.as_tensor(quats)),

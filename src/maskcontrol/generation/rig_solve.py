@@ -137,7 +137,7 @@ def solve_rig(
         root = variable[..., :3]
         six = variable[..., 3:].reshape(batch, frames, sk.NUM_JOINTS, 6)
         rotations = cont6d_to_matrix(six)  # (B, T, 22, 3, 3)
-        positions, _ = forward_kinematics(offsets, root, rotations)  # (B, T, 22, 3)
+        positions = forward_kinematics(offsets, root, rotations)  # (B, T, 22, 3)
         return positions, six
 
     def objective_fn(variable: Tensor) -> tuple[Tensor, Tensor | None]:

@@ -29,6 +29,8 @@ from maskcontrol.motion.quaternion import matrix_to_quat, qbetween, quat_to_matr
 MAX_RIG_FILE_BYTES = 50 * 1024 * 1024  # a skeleton file larger than this is not a rig
 # A rig whose leg (thigh + shin) is outside this range is not a human-sized skeleton in metres.
 MIN_LEG_METRES, MAX_LEG_METRES = 0.3, 3.0
+# Joints with children: the only ones whose world rotation forward kinematics needs.
+_PARENT_JOINTS = frozenset(sk.PARENTS[1:])
 
 
 @dataclass(frozen=True)
@@ -162,20 +164,21 @@ def _clean_name(name: str) -> str:
 # ------------------------------------------------------------------------------------------------ kinematics
 
 
-def forward_kinematics(rig_offsets: Tensor, root: Tensor, rotations: Tensor) -> tuple[Tensor, Tensor]:
-    """Joint positions (..., 22, 3) and world rotations (..., 22, 3, 3) of local rotations (..., 22, 3, 3) and
-    root translations (..., 3) on a rig with rest offsets (22, 3)."""
+def forward_kinematics(rig_offsets: Tensor, root: Tensor, rotations: Tensor) -> Tensor:
+    """Joint positions (..., 22, 3) of local rotations (..., 22, 3, 3) and root translations (..., 3) on a rig
+    with rest offsets (22, 3). A leaf joint's rotation moves no joint, so its world rotation is not formed."""
     # One unbind instead of a slice per joint: each slice's backward would write a zero tensor of the full
     # (..., 22, 3, 3) size, 22 times per gradient.
     local = rotations.unbind(-3)  # 22 x (..., 3, 3)
     offsets = rig_offsets.to(rotations.dtype)[:, :, None].unbind(0)  # 22 x (3, 1)
     positions: list[Tensor] = [root]
-    world: list[Tensor] = [local[0]]
+    world: dict[int, Tensor] = {sk.PELVIS: local[sk.PELVIS]}
     for joint in range(1, sk.NUM_JOINTS):
         parent = sk.PARENTS[joint]
         positions.append(positions[parent] + (world[parent] @ offsets[joint])[..., 0])
-        world.append(world[parent] @ local[joint])
-    return torch.stack(positions, dim=-2), torch.stack(world, dim=-3)
+        if joint in _PARENT_JOINTS:
+            world[joint] = world[parent] @ local[joint]
+    return torch.stack(positions, dim=-2)
 
 
 def fit_rig(rig: Rig, joints: Tensor) -> tuple[Tensor, Tensor]:
@@ -238,7 +241,7 @@ class RigMotion:
 
     def joints(self) -> np.ndarray:
         """(T, 22, 3) joint positions (forward kinematics)."""
-        positions, _ = forward_kinematics(
+        positions = forward_kinematics(
             torch.as_tensor(self.rig.offsets), torch.as_tensor(self.root), torch.as_tensor(self.rotations)
         )
         return positions.numpy()
