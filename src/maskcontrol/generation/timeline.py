@@ -660,6 +660,14 @@ def _base_text(
     return text, None
 
 
+def _finished_sample(result: TimelineResult | EditResult, text: str) -> MotionSample:
+    """A timeline's or an edit's motion as a `MotionSample`: the (finished) joints, their features, the
+    stitched windows before the rig solve (the joints themselves without one), the rig motion and
+    its contacts."""
+    stitched = result.stitched if result.stitched is not None else result.joints
+    return MotionSample(text, result.joints, result.features, stitched, result.rig_motion, result.contacts)
+
+
 @dataclass
 class TimelineResult:
     joints: np.ndarray  # (T, 22, 3) metres, world frame (the first window's canonical frame): the rig's
@@ -676,14 +684,7 @@ class TimelineResult:
 
     def sample(self, text: str) -> MotionSample:
         """The motion as the pipeline's `MotionSample` (for writing its files)."""
-        return MotionSample(
-            text,
-            self.joints,
-            self.features,
-            self.stitched if self.stitched is not None else self.joints,
-            self.rig_motion,
-            self.contacts,
-        )
+        return _finished_sample(self, text)
 
     def report(self) -> dict:
         """The content of timeline.json."""
@@ -873,14 +874,7 @@ class EditResult:
 
     def sample(self, text: str) -> MotionSample:
         """The edited motion as the pipeline's `MotionSample` (for writing its files)."""
-        return MotionSample(
-            text,
-            self.joints,
-            self.features,
-            self.stitched if self.stitched is not None else self.joints,
-            self.rig_motion,
-            self.contacts,
-        )
+        return _finished_sample(self, text)
 
 
 def edit_motion(
