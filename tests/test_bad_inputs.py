@@ -251,10 +251,11 @@ def _check_line(text: str, expected: str) -> None:
 def _api_function(name: str):
     from maskcontrol.generation import control, objectives, pipeline, timeline
     from maskcontrol.motion import io as motion_io
+    from maskcontrol.motion import skeleton as sk
 
     functions = {
         "load_control": control.load_control,
-        "validate_length": control.validate_length,
+        "validate_length": sk.validate_length,
         "load_objective": objectives.load_objective,
         "resolve_objective": objectives.resolve_objective,
         "hsi_preset": objectives.hsi_preset,

@@ -117,3 +117,17 @@ def test_public_api_is_importable_and_lazy():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"  # `import maskcontrol` and the CLI's parser load no torch
+
+
+def test_a_bad_length_answers_without_loading_torch():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\nfrom maskcontrol.apps.cli import main\n"
+        "code = main(['generate', 'a person walks', '--length', '5', '--out', 'never_written'])\n"
+        "print(code, 'torch' in sys.modules)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.split() == ["2", "False"]
+    assert "outside 40..196 frames" in result.stderr

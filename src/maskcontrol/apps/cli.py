@@ -140,6 +140,10 @@ def _output_options(args: argparse.Namespace) -> dict:
 
 
 def cmd_generate(args: argparse.Namespace) -> None:
+    if args.length is not None:  # a bad length answers before the model's imports (torch: seconds)
+        from maskcontrol.motion.skeleton import validate_length
+
+        validate_length(args.length)
     from maskcontrol.apps.folders import generate_to_folder
 
     paths = generate_to_folder(

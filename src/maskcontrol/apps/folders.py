@@ -24,7 +24,7 @@ import numpy as np
 
 from maskcontrol.errors import InputError
 from maskcontrol.files import atomic_write, save_npy
-from maskcontrol.generation.control import ControlSignal, load_control, validate_length
+from maskcontrol.generation.control import ControlSignal, load_control
 from maskcontrol.generation.objectives import Objective, load_objective_for_cli, objective_values
 from maskcontrol.generation.pipeline import MaskControlPipeline, MotionSample, validate_texts
 from maskcontrol.generation.schedule import schedule_from_name
@@ -253,7 +253,7 @@ def generate_to_folder(
     signal = load_control(control, length=length) if control is not None else None
     if length is None:
         length = signal.length if signal is not None else 120
-    length = validate_length(length)
+    length = sk.validate_length(length)
     objective_fn, obstacles, regions = None, None, None
     if objective is not None:
         objective_fn, obstacles, regions = load_objective_for_cli(objective, length)

@@ -54,7 +54,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from maskcontrol.apps.folders import BvhOptions, model_label, motion_report
 from maskcontrol.apps.web import limits
 from maskcontrol.errors import InputError, one_line
-from maskcontrol.generation.control import ControlSignal, check_reachable, control_from_spec, validate_length
+from maskcontrol.generation.control import ControlSignal, check_reachable, control_from_spec
 from maskcontrol.generation.objectives import Objective, objective_from_spec
 from maskcontrol.generation.pipeline import MaskControlPipeline, MotionSample, validate_text
 from maskcontrol.generation.timeline import TimelineSpec, generate_timeline, parse_timeline
@@ -554,7 +554,7 @@ class MotionServer:
             if request.length is not None
             else (signal.length if signal is not None else limits.DEFAULT_LENGTH)
         )
-        length = validate_length(length)
+        length = sk.validate_length(length)
         if signal is not None and request.finish:
             check_reachable(signal, canonical_rig())
         objective = None

@@ -131,35 +131,13 @@ def _position(value, what: str) -> list[float]:
     return xyz
 
 
-def _is_integer(value) -> bool:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return False
-    return isinstance(value, int) or (math.isfinite(value) and float(value).is_integer())
-
-
-def _clip(number: int) -> str:
-    """An integer for a message: huge ones (user input) shortened."""
-    if abs(number) < 10**30:
-        return str(number)
-    return f"{float(number):.3g}" if abs(number) < 10**308 else "(huge)"
-
-
 def _frame(value, length: int, what: str) -> int:
-    if not _is_integer(value):
+    if not sk.is_whole_number(value):
         raise InputError(f"{what} must be an integer frame index, got {value!r}"[:200])
     frame = int(value)
     if not 0 <= frame < length:
-        raise InputError(f"{what} {_clip(frame)} is outside the motion (0..{length - 1})")
+        raise InputError(f"{what} {sk.short_number(frame)} is outside the motion (0..{length - 1})")
     return frame
-
-
-def validate_length(length, *, min_frames: int = sk.MIN_FRAMES, max_frames: int = sk.MAX_FRAMES) -> int:
-    if not _is_integer(length):
-        raise InputError(f"length must be an integer number of frames, got {length!r}"[:200])
-    length = int(length)
-    if not min_frames <= length <= max_frames:
-        raise InputError(f"length {_clip(length)} is outside {min_frames}..{max_frames} frames")
-    return length
 
 
 def control_from_spec(
@@ -175,7 +153,7 @@ def control_from_spec(
         if "length" not in spec:
             raise InputError("control spec needs a 'length' (frames) or a --length")
         length = spec["length"]
-    length = validate_length(length, max_frames=max_frames)
+    length = sk.validate_length(length, max_frames=max_frames)
     targets = spec.get("targets")
     if not isinstance(targets, list):
         raise InputError("control spec 'targets' must be a list")
@@ -250,7 +228,7 @@ def load_control(
         if not np.issubdtype(dense.dtype, np.number):
             raise InputError(f"control array {path} must hold numbers, got dtype {dense.dtype}")
         signal = ControlSignal.from_dense(dense)
-        validate_length(signal.length if length is None else length, max_frames=max_frames)
+        sk.validate_length(signal.length if length is None else length, max_frames=max_frames)
         if length is not None:
             signal = ControlSignal.from_dense(signal.as_dense(length))
     else:

@@ -5,7 +5,11 @@ Every other module refers to joints through the names defined here, never throug
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from maskcontrol.errors import InputError
 
 FPS = 20  # HumanML3D frame rate (frames per second)
 NUM_JOINTS = 22
@@ -216,6 +220,30 @@ BODY_PARTS: dict[str, tuple[int, ...]] = {
     "right_leg": RIGHT_LEG,
     "spine_head": SPINE_HEAD,
 }
+
+
+def is_whole_number(value) -> bool:
+    """True for an int, or a finite float without a fractional part; False for bools and anything else."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    return isinstance(value, int) or (math.isfinite(value) and float(value).is_integer())
+
+
+def short_number(number: int) -> str:
+    """An integer for a message: huge ones (user input) shortened."""
+    if abs(number) < 10**30:
+        return str(number)
+    return f"{float(number):.3g}" if abs(number) < 10**308 else "(huge)"
+
+
+def validate_length(length, *, min_frames: int = MIN_FRAMES, max_frames: int = MAX_FRAMES) -> int:
+    """A motion length in frames, checked (an integer in min_frames..max_frames), as an int."""
+    if not is_whole_number(length):
+        raise InputError(f"length must be an integer number of frames, got {length!r}"[:200])
+    length = int(length)
+    if not min_frames <= length <= max_frames:
+        raise InputError(f"length {short_number(length)} is outside {min_frames}..{max_frames} frames")
+    return length
 
 
 def joint_id(joint: int | str) -> int:

@@ -20,7 +20,6 @@ import numpy as np
 from torch import Tensor
 
 from maskcontrol.errors import InputError
-from maskcontrol.generation.control import validate_length
 from maskcontrol.motion import skeleton as sk
 
 PENALTIES = ("squared", "linear")
@@ -201,7 +200,7 @@ def parse_length(value, *, min_frames: int = sk.MIN_FRAMES) -> int:
     value = plain_value(value)
     if isinstance(value, float) and not math.isfinite(value):
         raise InputError(f"length must be an integer number of frames, got {show_value(value)}")
-    return validate_length(value, min_frames=min_frames, max_frames=MAX_SPEC_FRAMES)
+    return sk.validate_length(value, min_frames=min_frames, max_frames=MAX_SPEC_FRAMES)
 
 
 def spec_value(kind: str, value):
