@@ -13,15 +13,12 @@ import io
 import json
 import os
 import shutil
-import socket
-import subprocess
-import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
+from servers import free_port, running_cli_server
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 CHROMIUM = os.environ.get("MASKCONTROL_CHROMIUM", "/usr/bin/chromium")
@@ -59,12 +56,6 @@ def _require_browser():
     return playwright
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def playwright_api():
     """Checked first, so a machine without a browser skips before any model is built."""
@@ -75,7 +66,7 @@ def playwright_api():
 def app_server(playwright_api, tiny_model_dir, tmp_path_factory):
     """The app on a free loopback port, serving the tiny model; yields its URL."""
     root = tmp_path_factory.mktemp("app_server")
-    port = _free_port()
+    port = free_port()
     env = dict(
         os.environ,
         GRADIO_ANALYTICS_ENABLED="False",
@@ -83,54 +74,12 @@ def app_server(playwright_api, tiny_model_dir, tmp_path_factory):
         OMP_NUM_THREADS="1",
         PYTHONUNBUFFERED="1",
     )
-    log = open(root / "server.log", "w")
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "maskcontrol.apps.cli",
-            "app",
-            "--model",
-            str(tiny_model_dir),
-            "--port",
-            str(port),
-            "--examples",
-            str(EXAMPLES),
-        ],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        env=env,
-        cwd=root,
-    )
     url = f"http://127.0.0.1:{port}/"
-    deadline = time.monotonic() + SERVER_START_S
-    try:
-        while True:
-            if process.poll() is not None:
-                pytest.fail(
-                    f"the app exited with {process.returncode}:\n{(root / 'server.log').read_text()[-3000:]}"
-                )
-            try:
-                with urllib.request.urlopen(url, timeout=5) as response:
-                    if response.status == 200:
-                        break
-            except OSError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(
-                    f"the app did not answer within {SERVER_START_S} s:\n"
-                    f"{(root / 'server.log').read_text()[-3000:]}"
-                )
-            time.sleep(0.5)
+    arguments = ["app", "--model", str(tiny_model_dir), "--port", str(port), "--examples", str(EXAMPLES)]
+    with running_cli_server(
+        arguments, url, root / "server.log", env=env, cwd=root, timeout_s=SERVER_START_S, poll_s=0.5
+    ):
         yield url
-    finally:
-        process.terminate()
-        try:
-            process.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-        log.close()
 
 
 def _preview_drawn_pixels(page, timeout_s: float = 60.0) -> int:

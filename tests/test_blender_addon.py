@@ -29,7 +29,6 @@ import subprocess
 import sys
 import threading
 import time
-import urllib.request
 import zipfile
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -37,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from servers import free_port, running_cli_server
 
 from maskcontrol.motion import bvh
 from maskcontrol.motion import skeleton as sk
@@ -379,12 +379,6 @@ def fake_url():
     server.server_close()
 
 
-def _closed_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def test_job_success_and_errors(fake_url):
     body = client.build_request("walk", length=40)
     job = client.GenerateJob(f"{fake_url}/ok", body, timeout=10).start()
@@ -397,7 +391,7 @@ def test_job_success_and_errors(fake_url):
             "the server refused the request (HTTP 422): control target of pelvis at frame 3",
         ),
         (f"{fake_url}/html", "is not JSON: is this a maskcontrol server?"),
-        (f"http://127.0.0.1:{_closed_port()}", "connection refused (is `maskcontrol serve` running?)"),
+        (f"http://127.0.0.1:{free_port()}", "connection refused (is `maskcontrol serve` running?)"),
     ]
     for url, message in cases:
         job = client.GenerateJob(url, body, timeout=10).start()
@@ -701,49 +695,13 @@ _FOUND = _blenders()
 def served_url(tiny_model_dir, tmp_path_factory):
     """`maskcontrol serve` with the tiny model on a free loopback port (a subprocess)."""
     pytest.importorskip("uvicorn")
-    port = _closed_port()
+    port = free_port()
     log = tmp_path_factory.mktemp("serve") / "serve.log"
     env = os.environ | {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    with log.open("w") as out:
-        process = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "maskcontrol.apps.cli",
-                "serve",
-                "--model",
-                str(tiny_model_dir),
-                "--port",
-                str(port),
-            ],
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            env=env,
-            cwd=ROOT,
-        )
     url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 180
-        while True:
-            if process.poll() is not None:
-                pytest.fail(f"maskcontrol serve exited with {process.returncode}: {log.read_text()[-2000:]}")
-            try:
-                with urllib.request.urlopen(f"{url}/health", timeout=2) as answer:
-                    if answer.status == 200:
-                        break
-            except OSError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"maskcontrol serve did not answer within 180 s: {log.read_text()[-2000:]}")
-            time.sleep(0.25)
+    arguments = ["serve", "--model", str(tiny_model_dir), "--port", str(port)]
+    with running_cli_server(arguments, f"{url}/health", log, env=env, cwd=ROOT, timeout_s=180):
         yield url
-    finally:
-        process.terminate()
-        try:
-            process.wait(15)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(5)
 
 
 @pytest.mark.parametrize("blender", _FOUND or [("none", [])], ids=[b[0] for b in _FOUND] or ["none"])
@@ -771,7 +729,7 @@ def test_addon_in_blender(blender, request, tmp_path):
         "--out",
         str(out),
         "--closed-url",
-        f"http://127.0.0.1:{_closed_port()}",
+        f"http://127.0.0.1:{free_port()}",
     ]
     run = subprocess.run(
         [*command, *args],

@@ -10,7 +10,6 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ import numpy as np
 import pytest
 import safetensors.torch
 import torch
+from servers import free_port
 
 from maskcontrol.apps.cli import main as cli_main
 from maskcontrol.errors import InputError
@@ -326,12 +326,6 @@ def test_cli_resume_after_kill_9_is_bit_identical(data_dir, base_model_dir, tmp_
         safetensors.torch.load_file(ref / stage / "model.safetensors"),
         safetensors.torch.load_file(run / stage / "model.safetensors"),
     )
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.mark.parametrize("stage", STAGES)
