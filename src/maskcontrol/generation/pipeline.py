@@ -136,11 +136,9 @@ def validate_lengths(lengths: Sequence[int], count: int) -> list[int]:
         raise InputError(f"got {count} prompts but {len(lengths)} lengths")
     out = []
     for length in lengths:
-        if isinstance(length, bool) or not isinstance(length, int | np.integer):
+        if isinstance(length, bool) or not isinstance(length, int | np.integer):  # no floats here, even 120.0
             raise InputError(f"length must be an integer number of frames, got {length!r}")
-        if not sk.MIN_FRAMES <= int(length) <= sk.MAX_FRAMES:
-            raise InputError(f"length {length} is outside {sk.MIN_FRAMES}..{sk.MAX_FRAMES} frames")
-        out.append(int(length))
+        out.append(sk.validate_length(int(length)))
     return out
 
 
