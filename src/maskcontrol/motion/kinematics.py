@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.ndimage import gaussian_filter1d
 from torch import Tensor
 
 from maskcontrol.motion import skeleton as sk
+from maskcontrol.motion.filters import gaussian_filter1d_nearest
 from maskcontrol.motion.quaternion import qbetween, qinv, qmul, qrot
 
 
@@ -45,7 +45,7 @@ def root_rotations(joints: Tensor, *, smooth_sigma: float = 20.0) -> Tensor:
     """
     forward = facing_forward(joints, humanml3d_ik_variant=True)  # (T, 3)
     if smooth_sigma > 0:
-        smoothed = gaussian_filter1d(forward.detach().cpu().numpy(), smooth_sigma, axis=0, mode="nearest")
+        smoothed = gaussian_filter1d_nearest(forward.detach().cpu().numpy(), smooth_sigma, axis=0)
         forward = torch.as_tensor(smoothed, dtype=joints.dtype, device=joints.device)
         forward = forward / forward.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     target = torch.zeros_like(forward)

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.ndimage import uniform_filter1d
 
 from maskcontrol.errors import InputError
 from maskcontrol.motion import skeleton as sk
+from maskcontrol.motion.filters import moving_average_zero_padded
 
 SKATING_HEIGHT = 0.05  # m: a foot below this height is on the ground
 SKATING_SPEED = 0.5  # m/s: a grounded foot moving faster than this (and on average over the window) skates
@@ -74,9 +74,10 @@ def foot_skating_ratios(
     """Per-sample foot skating ratio (B,) of joints (B, T, 22, 3) (GMD `calculate_skating_ratio`).
 
     For each foot (sk.LEFT_FOOT, sk.RIGHT_FOOT) and frame pair (t, t+1): horizontal speed
-    v_t = |Δ(x, z)| * fps (m/s); smoothed speed = `uniform_filter1d(v, size=window, mode="constant")` (zeros
-    beyond the ends); contact = height y < `height` at both t and t+1. The foot skates at t when in contact,
-    v_t > `speed` and the smoothed speed > `speed`. A frame pair skates when either foot does.
+    v_t = |Δ(x, z)| * fps (m/s); smoothed speed = the `window`-frame moving average of v, zeros beyond the
+    ends (scipy's `uniform_filter1d(v, size=window, mode="constant")`); contact = height y < `height` at both
+    t and t+1. The foot skates at t when in contact, v_t > `speed` and the smoothed speed > `speed`. A frame
+    pair skates when either foot does.
 
     trim_to_length=True (ProgMoGen, and our default): each motion is cut to its length L first and the ratio
     is skating pairs / (L - 1). trim_to_length=False (the authors' OmniControl/MaskControl code): the whole
@@ -93,7 +94,7 @@ def foot_skating_ratios(
     valid = np.arange(t - 1)[None, :] < (n - 1)[:, None]  # (B, T-1) frame pairs inside the length
     vel = np.linalg.norm(feet[:, 1:, :, [0, 2]] - feet[:, :-1, :, [0, 2]], axis=-1) * fps  # (B, T-1, 2)
     vel = np.where(valid[..., None], vel, 0.0)  # zeros past the length == the trimmed filter's zero padding
-    vel_avg = uniform_filter1d(vel, size=window, axis=1, mode="constant", origin=0)
+    vel_avg = moving_average_zero_padded(vel, window, axis=1)
     low = feet[..., 1] < height  # (B, T, 2)
     contact = low[:, :-1] & low[:, 1:] & valid[..., None]  # (B, T-1, 2)
     skating = (contact & (vel > speed) & (vel_avg > speed)).any(-1)  # (B, T-1)
