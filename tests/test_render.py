@@ -424,3 +424,28 @@ def test_a_target_is_ringed_in_its_colour_where_the_camera_projects_it(tmp_path:
     np.testing.assert_allclose(centroid(purple[3] & ring), target, atol=1.5)  # ... centred on its projection
     assert (purple[2] & ring).sum() < 3  # a frame later or earlier only the faint dot is there
     assert (purple[4] & ring).sum() < 3
+
+
+@pytest.mark.parametrize(
+    ("center", "side"),
+    [((2.0, 0.0), "left"), ((-2.0, 0.0), "right"), ((0.0, 2.0), "top"), ((0.0, -2.0), "bottom")],
+)
+def test_top_view_is_seen_from_above_at_equal_scale(tmp_path: Path, center: tuple, side: str) -> None:
+    # Seen from above, +x is on the left and +z up the page; a round region stays round, not an ellipse.
+    path = tmp_path / "top.png"
+    angle = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)
+    circle = np.array(center) + 0.5 * np.stack([np.cos(angle), np.sin(angle)], -1)
+    render.plot_top_view(walk(10, 0.2), path, joints_to_plot=["pelvis"], regions=[circle.tolist()])
+    image = iio.imread(path)[..., :3]
+    rows, columns = np.nonzero(colour_mask(image, on_white(render.REGION_COLOUR, 0.25), tolerance=8))
+    assert len(rows) > 500
+    middle = image.shape[0] / 2
+    assert {"left": columns.mean() < middle, "right": columns.mean() > middle}.get(side, True)
+    assert {"top": rows.mean() < middle, "bottom": rows.mean() > middle}.get(side, True)
+    width, height = np.ptp(columns) + 1, np.ptp(rows) + 1
+    assert abs(width - height) <= 2
+
+
+def test_top_view_pdf_is_a_pdf_of_the_same_picture(tmp_path: Path) -> None:
+    path = render.plot_top_view(walk(10, 1.0), tmp_path / "top.pdf", title="walk")
+    assert path.read_bytes().startswith(b"%PDF")

@@ -1,12 +1,13 @@
-"""Pictures of joint motions: an animated 3D stick figure (mp4 or gif) and a top-view plot (png).
+"""Pictures of joint motions: an animated 3D stick figure (mp4 or gif) and a top-view plot (png or pdf).
 
 Neither needs a display. The animation projects the 3D points through its own perspective camera and draws
 each frame straight into pixels with PIL: twice as large as it is written, then averaged down (antialiased
 edges), with the sizes, colours and drawing order the frames had when they were matplotlib figures. It
 streams the frames to the writer; in "fixed" mode what never changes is drawn once into a background. A
 196-frame clip at 480 x 480 takes about 0.8 s of CPU to draw and 1 s in ffmpeg to encode, which runs
-alongside (matplotlib, re-drawing a figure per frame, took 1.8 s to draw). The top view, one picture, is a
-matplotlib figure on the Agg canvas.
+alongside (matplotlib, re-drawing a figure per frame, took 1.8 s to draw). The top view, one picture, is
+drawn the same way in about 0.04 s (its matplotlib figure took 0.3 s to draw and 0.45 s to import, more than
+a fifth of what `maskcontrol generate` spent outside the generation); it keeps matplotlib's DejaVu fonts.
 
 Coordinates are the HumanML3D world frame: metres, Y up, floor at y = 0, the body starting at the origin
 facing +Z with its left side towards +X. Overlays use the same frame:
@@ -20,6 +21,7 @@ facing +Z with its left side towards +X. Overlays use the same frame:
 
 from __future__ import annotations
 
+import importlib.util
 import numbers
 import os
 from collections.abc import Iterator, Sequence
@@ -29,13 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import imageio.v2 as imageio
-import matplotlib
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import LineCollection
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
-from matplotlib.patches import Circle, Polygon, Rectangle
 from PIL import Image, ImageDraw, ImageFont
 
 from maskcontrol.errors import InputError
@@ -74,7 +70,14 @@ TRAJECTORY_COLOURS: tuple[str, ...] = (
 
 ANIMATION_SUFFIXES = (".mp4", ".gif")
 CAMERA_MODES = ("follow", "fixed")
-TOP_VIEW_SUFFIXES = (".png", ".pdf", ".svg")
+TOP_VIEW_SUFFIXES = (".png", ".pdf")
+TOP_VIEW_SIZE = 800  # pixels, width and height: 6.4 inches at TOP_VIEW_DPI
+TOP_VIEW_DPI = 125  # the top view's sizes below are in points at this many pixels an inch
+TOP_VIEW_MARGINS_PT = (50.0, 12.0, 12.0, 38.0)  # left, right, top, bottom of the plot area: room for labels
+TOP_VIEW_TITLE_PT = 24.0  # extra top margin when there is a title
+TOP_VIEW_DATA_MARGIN = 0.05  # fraction of the data's extent left free on each side
+TOP_VIEW_MIN_EXTENT = 1.0  # metres; a motion in place is shown on at least 1 m x 1 m
+TOP_VIEW_TICKS = 7  # about this many labelled grid lines along the longer axis
 
 GRID_SPACING = 0.5  # metres between floor grid lines
 FLOOR_MARGIN = 0.5  # metres of floor shown beyond the motion and its overlays
@@ -464,11 +467,19 @@ def _rgb(colour: str) -> tuple[int, int, int]:
     return int(colour[1:3], 16), int(colour[3:5], 16), int(colour[5:7], 16)
 
 
+def _matplotlib_fonts() -> Path:
+    """matplotlib's folder of TrueType fonts, found without importing matplotlib (which takes 0.1-0.5 s)."""
+    spec = importlib.util.find_spec("matplotlib")
+    if spec is None or not spec.submodule_search_locations:
+        raise OSError("matplotlib is not installed")
+    return Path(next(iter(spec.submodule_search_locations))) / "mpl-data" / "fonts" / "ttf"
+
+
 @lru_cache(maxsize=8)
 def _font(file_name: str, pixels: float) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
     """One of matplotlib's DejaVu fonts (the look of the old matplotlib frames) at an em size in pixels."""
     try:
-        return ImageFont.truetype(str(Path(matplotlib.get_data_path()) / "fonts" / "ttf" / file_name), pixels)
+        return ImageFont.truetype(str(_matplotlib_fonts() / file_name), pixels)
     except OSError:  # a matplotlib without its fonts, or a Pillow without FreeType
         return ImageFont.load_default(pixels)
 
@@ -933,6 +944,254 @@ def render_animation(
 # The top view
 
 
+@dataclass(frozen=True)
+class _FloorAxes:
+    """Maps floor points [x, z] to drawing pixels of the top view's plot area (+x to the left, +z up)."""
+
+    x_limits: tuple[float, float]  # metres shown across the plot area
+    z_limits: tuple[float, float]
+    box: tuple[float, float, float, float]  # left, top, right, bottom of the plot area, drawing pixels
+
+    def to_pixels(self, xz: np.ndarray) -> np.ndarray:
+        """(..., 2) floor points -> (..., 2) drawing pixels (x right, y down)."""
+        left, top, right, bottom = self.box
+        (x0, x1), (z0, z1) = self.x_limits, self.z_limits
+        u = left + (x1 - xz[..., 0]) / (x1 - x0) * (right - left)
+        v = top + (z1 - xz[..., 1]) / (z1 - z0) * (bottom - top)
+        return np.stack([u, v], -1)
+
+
+def _floor_axes(points_xz: np.ndarray, box: tuple[float, float, float, float]) -> _FloorAxes:
+    """Limits that show every (N, 2) floor point inside the plot area, at the same scale along x and z."""
+    low, high = points_xz.min(0), points_xz.max(0)
+    centre = (low + high) / 2
+    extent = np.maximum((high - low) * (1 + 2 * TOP_VIEW_DATA_MARGIN), TOP_VIEW_MIN_EXTENT)
+    left, top, right, bottom = box
+    metres_per_pixel = max(extent[0] / (right - left), extent[1] / (bottom - top))
+    half_x, half_z = metres_per_pixel * (right - left) / 2, metres_per_pixel * (bottom - top) / 2
+    return _FloorAxes(
+        x_limits=(centre[0] - half_x, centre[0] + half_x),
+        z_limits=(centre[1] - half_z, centre[1] + half_z),
+        box=box,
+    )
+
+
+def _ticks(low: float, high: float, step: float) -> np.ndarray:
+    """Multiples of `step` within [low, high]."""
+    return np.arange(np.ceil(low / step - 1e-9), np.floor(high / step + 1e-9) + 1) * step
+
+
+def _tick_step(extent: float) -> float:
+    """A round grid spacing (1, 2, 2.5 or 5 times a power of ten) giving about TOP_VIEW_TICKS lines."""
+    rough = extent / TOP_VIEW_TICKS
+    power = 10.0 ** np.floor(np.log10(rough))
+    return float(next(m * power for m in (1.0, 2.0, 2.5, 5.0, 10.0) if m * power >= rough))
+
+
+def _draw_marker(
+    draw: ImageDraw.ImageDraw,
+    centre: np.ndarray,
+    kind: str,
+    size: float,
+    fill: Any,
+    edge: Any,
+    edge_width: int,
+) -> None:
+    """A marker `size` drawing pixels across: "o" a disc, "s" a square (both outlined), "x" a cross."""
+    x, y = (float(v) for v in centre)
+    half = size / 2
+    corners = (x - half, y - half, x + half, y + half)
+    if kind == "x":
+        draw.line((x - half, y - half, x + half, y + half), fill=fill, width=edge_width)
+        draw.line((x - half, y + half, x + half, y - half), fill=fill, width=edge_width)
+    elif kind == "o":
+        draw.ellipse(corners, fill=fill, outline=edge, width=edge_width)
+    else:
+        draw.rectangle(corners, fill=fill, outline=edge, width=edge_width)
+
+
+def _draw_text(
+    image: Image.Image,
+    position: tuple[float, float],
+    text: str,
+    font: ImageFont.FreeTypeFont | ImageFont.ImageFont,
+    anchor: str,
+    vertical: bool = False,
+) -> None:
+    """Text at a drawing-pixel position (a PIL anchor: "mt" is middle, top); `vertical` reads upwards."""
+    if not vertical:
+        ImageDraw.Draw(image).text(position, text, fill=_rgb(TEXT_COLOUR), font=font, anchor=anchor)
+        return
+    left, top, right, bottom = font.getbbox(text, anchor="lt")
+    label = Image.new("L", (int(right) + 2, int(bottom) + 2), 0)
+    ImageDraw.Draw(label).text((0, 0), text, fill=255, font=font, anchor="lt")
+    label = label.rotate(90, expand=True)
+    x, y = position  # the rotated label's right edge at x, centred on y
+    box = (round(x - label.width), round(y - label.height / 2))
+    image.paste(_rgb(TEXT_COLOUR), box + (box[0] + label.width, box[1] + label.height), label)
+
+
+def _legend_corner(
+    occupied: np.ndarray, box: tuple[float, float, float, float], size: tuple[float, float], pad: float
+) -> tuple[float, float]:
+    """Top-left pixel of the legend in the corner of the plot area that covers the fewest (N, 2) points."""
+    left, top, right, bottom = box
+    width, height = size
+    corners = [
+        (right - pad - width, top + pad),
+        (left + pad, top + pad),
+        (left + pad, bottom - pad - height),
+        (right - pad - width, bottom - pad - height),
+    ]
+
+    def covered(corner: tuple[float, float]) -> int:
+        x, y = corner
+        inside = (occupied[:, 0] >= x) & (occupied[:, 0] <= x + width)
+        return int((inside & (occupied[:, 1] >= y) & (occupied[:, 1] <= y + height)).sum())
+
+    return min(corners, key=covered)
+
+
+def _draw_top_view(
+    joints: np.ndarray,
+    targets: np.ndarray | None,
+    joint_ids: list[int],
+    obstacles: list[_Sphere | _Box],
+    regions: list[np.ndarray],
+    title: str | None,
+) -> Image.Image:
+    """The top view, a TOP_VIEW_SIZE square RGB picture, drawn SUPERSAMPLE times larger and averaged down."""
+    factor = SUPERSAMPLE
+    pixels_per_point = TOP_VIEW_DPI / 72 * factor
+
+    def px(points: float) -> float:
+        return points * pixels_per_point
+
+    def width(points: float) -> int:
+        return max(1, round(px(points)))
+
+    drawn = TOP_VIEW_SIZE * factor
+    margin_left, margin_right, margin_top, margin_bottom = TOP_VIEW_MARGINS_PT
+    if title:
+        margin_top += TOP_VIEW_TITLE_PT
+    box = (px(margin_left), px(margin_top), drawn - px(margin_right), drawn - px(margin_bottom))
+
+    colour_of = {joint: TRAJECTORY_COLOURS[i % len(TRAJECTORY_COLOURS)] for i, joint in enumerate(joint_ids)}
+    has_target = np.zeros(joints.shape[:2], dtype=bool) if targets is None else np.isfinite(targets).all(-1)
+    for joint in np.flatnonzero(has_target.any(0)):  # (T, 22) -> the targeted joints
+        colour_of.setdefault(int(joint), TRAJECTORY_COLOURS[len(colour_of) % len(TRAJECTORY_COLOURS)])
+    pose_frames = np.unique(np.linspace(0, len(joints) - 1, 5).round().astype(int))
+    obstacle_outlines = []
+    for obstacle in obstacles:
+        if isinstance(obstacle, _Sphere):
+            angle = np.linspace(0.0, 2.0 * np.pi, DISC_VERTICES, endpoint=False)
+            outline = obstacle.center[[0, 2]] + obstacle.radius * np.stack([np.cos(angle), np.sin(angle)], -1)
+        else:
+            (x0, z0), (x1, z1) = obstacle.low[[0, 2]], obstacle.high[[0, 2]]
+            outline = np.array([[x0, z0], [x1, z0], [x1, z1], [x0, z1]])
+        obstacle_outlines.append(outline)  # (V, 2) floor polygon
+    shown = [
+        joints[:, joint_ids][..., [0, 2]].reshape(-1, 2),
+        joints[pose_frames][..., [0, 2]].reshape(-1, 2),
+        *obstacle_outlines,
+        *regions,
+    ]
+    if targets is not None:
+        shown.append(targets[has_target][:, [0, 2]])
+    axes = _floor_axes(np.concatenate(shown), box)
+
+    image = Image.new("RGB", (drawn, drawn), "white")
+    draw = ImageDraw.Draw(image)
+    left, top, right, bottom = box
+    step = _tick_step(max(np.ptp(axes.x_limits), np.ptp(axes.z_limits)))
+    x_ticks, z_ticks = _ticks(*axes.x_limits, step), _ticks(*axes.z_limits, step)
+    grid = _on_white("#b0b0b0", 0.3)
+    x_pixels = axes.to_pixels(np.stack([x_ticks, 0 * x_ticks], -1))[:, 0]  # (X,) columns of the grid
+    z_pixels = axes.to_pixels(np.stack([0 * z_ticks, z_ticks], -1))[:, 1]  # (Z,) rows
+    for x in x_pixels.tolist():
+        draw.line((x, top, x, bottom), fill=grid, width=width(0.8))
+    for y in z_pixels.tolist():
+        draw.line((left, y, right, y), fill=grid, width=width(0.8))
+    for polygon in regions:
+        _blend_polygon(
+            image, axes.to_pixels(polygon), REGION_COLOUR, 0.25, edge_alpha=0.25, edge_width=width(1)
+        )
+    for outline in obstacle_outlines:
+        _blend_polygon(
+            image, axes.to_pixels(outline), OBSTACLE_COLOUR, 0.3, edge_alpha=0.3, edge_width=width(1)
+        )
+
+    # A few faint poses along the way (every bone's footprint on the floor).
+    parents = np.array(skeleton.PARENTS[1:])
+    for frame in pose_frames:
+        pose = axes.to_pixels(joints[frame][:, [0, 2]])  # (22, 2) pixels
+        _draw_segments(draw, np.stack([pose[parents], pose[1:]], 1), _on_white("#000000", 0.15), width(1.5))
+    for joint in np.flatnonzero(has_target.any(0)):
+        for point in axes.to_pixels(targets[has_target[:, joint], joint][:, [0, 2]]):
+            _draw_marker(draw, point, "x", px(5), _rgb(colour_of[int(joint)]), None, width(1.0))
+    for joint in joint_ids:
+        path = axes.to_pixels(joints[:, joint][:, [0, 2]])  # (T, 2) pixels
+        path = path[np.concatenate([[True], (np.abs(np.diff(path, axis=0)) > 1e-6).any(1)])]
+        if len(path) > 1:
+            draw.line(path.ravel().tolist(), fill=_rgb(colour_of[joint]), width=width(1.8), joint="curve")
+    for joint in joint_ids:
+        path = axes.to_pixels(joints[:, joint][:, [0, 2]])
+        for end, kind, size in ((0, "o", 8.0), (-1, "s", 7.0)):
+            _draw_marker(draw, path[end], kind, px(size), _rgb(colour_of[joint]), "white", width(1.0))
+
+    # The frame, the tick labels, the axis names and the title.
+    tick_font = _font("DejaVuSans.ttf", px(10))
+    draw.rectangle(box, outline="black", width=width(0.8))
+    for tick, x in zip(x_ticks.tolist(), x_pixels.tolist(), strict=True):
+        draw.line((x, bottom, x, bottom + px(3.5)), fill="black", width=width(0.8))
+        _draw_text(image, (x, bottom + px(5)), f"{round(tick, 6) + 0.0:g}", tick_font, "mt")
+    for tick, y in zip(z_ticks.tolist(), z_pixels.tolist(), strict=True):
+        draw.line((left - px(3.5), y, left, y), fill="black", width=width(0.8))
+        _draw_text(image, (left - px(5), y), f"{round(tick, 6) + 0.0:g}", tick_font, "rm")
+    _draw_text(image, ((left + right) / 2, bottom + px(20)), "x (m)", tick_font, "mt")
+    _draw_text(image, (left - px(30), (top + bottom) / 2), "z (m)", tick_font, "rm", vertical=True)
+    if title:
+        _draw_text(image, ((left + right) / 2, top - px(8)), title, _font("DejaVuSans.ttf", px(12)), "md")
+
+    # The legend: one entry per plotted joint, then what the markers mean, in the emptiest corner.
+    entries = [(skeleton.JOINT_NAMES[joint], colour_of[joint], "-") for joint in joint_ids]
+    entries += [("start", "#555555", "o"), ("end", "#555555", "s")]
+    if has_target.any():
+        entries.append(("target", "#555555", "x"))
+    legend_font = _font("DejaVuSans.ttf", px(8))
+    row, handle, pad = px(12), px(20), px(4)
+    text_width = max(legend_font.getlength(name) for name, _, _ in entries)
+    legend_size = (pad * 3 + handle + text_width, pad * 2 + row * len(entries))
+    occupied = np.concatenate([axes.to_pixels(points) for points in shown])
+    x0, y0 = _legend_corner(occupied, box, legend_size, px(6))
+    _blend_polygon(
+        image,
+        np.array(
+            [
+                [x0, y0],
+                [x0 + legend_size[0], y0],
+                [x0 + legend_size[0], y0 + legend_size[1]],
+                [x0, y0 + legend_size[1]],
+            ]
+        ),
+        "#ffffff",
+        0.8,
+        edge_alpha=None,
+    )
+    draw.rectangle((x0, y0, x0 + legend_size[0], y0 + legend_size[1]), outline="#cccccc", width=width(0.8))
+    for i, (name, colour, kind) in enumerate(entries):
+        y = y0 + pad + row * (i + 0.5)
+        if kind == "-":
+            draw.line((x0 + pad, y, x0 + pad + handle, y), fill=_rgb(colour), width=width(1.8))
+        else:
+            centre = np.array([x0 + pad + handle / 2, y])
+            _draw_marker(
+                draw, centre, kind, px(6), _rgb(colour), None if kind == "x" else _rgb(colour), width(1.0)
+            )
+        _draw_text(image, (x0 + pad * 2 + handle, y), name, legend_font, "lm")
+    return image.reduce(factor)
+
+
 def _as_joint_ids(joints_to_plot: Sequence[int | str] | None, targets: np.ndarray | None) -> list[int]:
     if joints_to_plot is None:
         targeted = [] if targets is None else np.flatnonzero(np.isfinite(targets).all(-1).any(0)).tolist()
@@ -972,7 +1231,8 @@ def plot_top_view(
     joints : np.ndarray
         (T, 22, 3) joint positions in metres, HumanML3D world frame, T >= 1.
     path : str or os.PathLike
-        Output file: ``.png`` (or ``.pdf`` / ``.svg``). Missing parent folders are created.
+        Output file: ``.png`` (or ``.pdf``, the same picture in a PDF page). Missing parent folders are
+        created.
     targets : np.ndarray, optional
         (T, 22, 3) control targets, NaN where a joint is free.
     joints_to_plot : list of int or str, optional
@@ -1000,82 +1260,8 @@ def plot_top_view(
     parsed_obstacles = _as_obstacles(obstacles)
     parsed_regions = _as_regions(regions)
 
-    figure = Figure(figsize=(6.4, 6.4), dpi=125, facecolor="white")
-    FigureCanvasAgg(figure)
-    axes = figure.add_subplot()
-    axes.set_aspect("equal", adjustable="datalim")
-    for polygon in parsed_regions:
-        axes.add_patch(
-            Polygon(polygon, closed=True, facecolor=REGION_COLOUR, edgecolor=REGION_COLOUR, alpha=0.25)
-        )
-    for obstacle in parsed_obstacles:
-        if isinstance(obstacle, _Sphere):
-            patch = Circle((obstacle.center[0], obstacle.center[2]), obstacle.radius)
-        else:
-            low, high = obstacle.low[[0, 2]], obstacle.high[[0, 2]]
-            patch = Rectangle(tuple(low), *(high - low))
-        patch.set(facecolor=OBSTACLE_COLOUR, edgecolor=OBSTACLE_COLOUR, alpha=0.3)
-        axes.add_patch(patch)
-
-    # A few faint poses along the way (every bone's footprint on the floor).
-    parents = np.array(skeleton.PARENTS[1:])
-    for frame in np.unique(np.linspace(0, len(joints) - 1, 5).round().astype(int)):
-        pose = joints[frame][:, [0, 2]]  # (22, 2) as [x, z]
-        bones = np.stack([pose[parents], pose[1:]], 1)  # (21, 2, 2)
-        axes.add_collection(LineCollection(bones, colors="#000000", alpha=0.15, linewidths=1.5))
-
-    colour_of = {joint: TRAJECTORY_COLOURS[i % len(TRAJECTORY_COLOURS)] for i, joint in enumerate(joint_ids)}
-    if targets is not None:
-        has_target = np.isfinite(targets).all(-1)  # (T, 22)
-        for joint in np.flatnonzero(has_target.any(0)):
-            colour_of.setdefault(int(joint), TRAJECTORY_COLOURS[len(colour_of) % len(TRAJECTORY_COLOURS)])
-            points = targets[has_target[:, joint], joint]
-            axes.plot(
-                points[:, 0],
-                points[:, 2],
-                linestyle="none",
-                marker="x",
-                markersize=5,
-                color=colour_of[joint],
-                zorder=4,
-            )
-    for joint in joint_ids:
-        path_xz = joints[:, joint][:, [0, 2]]  # (T, 2)
-        axes.plot(
-            path_xz[:, 0],
-            path_xz[:, 1],
-            color=colour_of[joint],
-            linewidth=1.8,
-            zorder=3,
-            label=skeleton.JOINT_NAMES[joint],
-        )
-        for end, marker, marker_size in ((0, "o", 8), (-1, "s", 7)):
-            axes.plot(
-                *path_xz[end],
-                marker=marker,
-                color=colour_of[joint],
-                markeredgecolor="white",
-                markersize=marker_size,
-                zorder=5,
-            )
-
-    legend_handles, _ = axes.get_legend_handles_labels()
-    legend_handles += [
-        Line2D([], [], linestyle="none", marker="o", color="#555555", label="start"),
-        Line2D([], [], linestyle="none", marker="s", color="#555555", label="end"),
-    ]
-    if targets is not None and np.isfinite(targets).any():
-        legend_handles.append(Line2D([], [], linestyle="none", marker="x", color="#555555", label="target"))
-    axes.legend(handles=legend_handles, loc="best", fontsize=8, framealpha=0.8)
-    axes.autoscale_view()
-    axes.invert_xaxis()
-    axes.set_xlabel("x (m)")
-    axes.set_ylabel("z (m)")
-    axes.grid(True, alpha=0.3)
-    if title:
-        axes.set_title(title)
-    figure.tight_layout()
+    picture = _draw_top_view(joints, targets, joint_ids, parsed_obstacles, parsed_regions, title)
     output.parent.mkdir(parents=True, exist_ok=True)
     with atomic_output(output) as partial:
-        figure.savefig(partial, format=output.suffix.lower().lstrip("."))
+        picture.save(partial, format=output.suffix.lower().lstrip("."), resolution=TOP_VIEW_DPI)
     return output
