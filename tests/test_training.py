@@ -178,6 +178,24 @@ class Interrupt(Exception):
     pass
 
 
+def test_a_short_last_log_interval_is_averaged_over_its_own_steps(data_dir, tmp_path):
+    # 5 steps logged every 3: the second log covers steps 4 and 5 only, not 3 steps' worth of divisor.
+    options = {**TOKENIZER_FIT, "batch_size": 4}
+    per_step = train(
+        tokenizer_task(data_dir, tmp_path / "a"),
+        tmp_path / "a" / "tokenizer",
+        5,
+        **{**options, "log_every": 1},
+    )
+    logged = train(
+        tokenizer_task(data_dir, tmp_path / "b"),
+        tmp_path / "b" / "tokenizer",
+        5,
+        **{**options, "log_every": 3},
+    )
+    assert logged == pytest.approx([np.mean(per_step[:3]), np.mean(per_step[3:])], rel=1e-5)
+
+
 @pytest.mark.parametrize("stage", ["tokenizer", "transformer"])
 def test_resume_in_a_new_task_is_bit_identical(stage, trained_tokenizer, data_dir, tmp_path):
     """N steps in one go == k steps, a crash, then a fresh task (other initial weights) resuming to N."""

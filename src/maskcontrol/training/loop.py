@@ -202,7 +202,7 @@ def fit(
     autocast = torch.autocast(env.device.type, dtype=torch.bfloat16) if use_bf16 else contextlib.nullcontext()
 
     metrics: dict[str, float] = {}
-    started = time.perf_counter()
+    interval_started, interval_steps = time.perf_counter(), 0  # the log interval so far (also after a resume)
     running: dict[str, float] = {}
     module.train()
     bar = progress_bar(config.steps, f"training {out_dir.name}", enabled=progress and env.is_main)
@@ -232,17 +232,18 @@ def fit(
             bar.update(1)
             bar.set_postfix(loss=f"{loss.item():.4g}", refresh=False)
             batch_in_epoch = batch_index + 1
+            interval_steps += 1
             for key, value in {"loss": loss.item(), **step_metrics}.items():
                 running[key] = running.get(key, 0.0) + float(value)
             if env.is_main and (step % config.log_every == 0 or step == config.steps):
-                averaged = {k: v / config.log_every for k, v in running.items()}
+                averaged = {k: v / interval_steps for k, v in running.items()}
                 averaged["lr"] = scheduler.get_last_lr()[0]
-                averaged["s/step"] = (time.perf_counter() - started) / max(1, step)
+                averaged["s/step"] = (time.perf_counter() - interval_started) / interval_steps
                 logger.info("step %d/%d %s", step, config.steps, _format(averaged))
                 if on_log:
                     on_log(step, config.steps, averaged)
             if step % config.log_every == 0:
-                running = {}
+                running, interval_started, interval_steps = {}, time.perf_counter(), 0
             if config.eval_every and step % config.eval_every == 0 and step < config.steps and env.is_main:
                 metrics = _validate(task, module)
             if step % config.save_every == 0 or step == config.steps:
