@@ -310,8 +310,8 @@ class ControlStage(_TextStage):
     def training_step(self, module: nn.Module, batch: dict, generator: torch.Generator):
         ce, l1, acc = self._losses(module, batch, generator)
         return self.logits_weight * ce + self.motion_weight * l1, {
-            "ce": float(ce),
-            "l1_m": float(l1),
+            "ce": float(ce.detach()),
+            "l1_m": float(l1.detach()),
             "acc": float(acc),
         }
 
