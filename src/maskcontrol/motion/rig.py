@@ -33,6 +33,21 @@ MIN_LEG_METRES, MAX_LEG_METRES = 0.3, 3.0
 _PARENT_JOINTS = frozenset(sk.PARENTS[1:])
 
 
+def _ancestor_bones() -> Tensor:
+    """(22, 21): entry [j, b] is 1 where bone b (from joint b + 1's parent to joint b + 1) lies on the chain
+    from the root to joint j."""
+    chains = torch.zeros(sk.NUM_JOINTS, sk.NUM_JOINTS - 1)
+    for joint in range(1, sk.NUM_JOINTS):
+        ancestor = joint
+        while ancestor != sk.PELVIS:
+            chains[joint, ancestor - 1] = 1.0
+            ancestor = sk.PARENTS[ancestor]
+    return chains
+
+
+_ANCESTOR_BONES = _ancestor_bones()
+
+
 @dataclass(frozen=True)
 class Rig:
     """A rigid skeleton on our 22-joint topology."""
@@ -166,19 +181,26 @@ def _clean_name(name: str) -> str:
 
 def forward_kinematics(rig_offsets: Tensor, root: Tensor, rotations: Tensor) -> Tensor:
     """Joint positions (..., 22, 3) of local rotations (..., 22, 3, 3) and root translations (..., 3) on a rig
-    with rest offsets (22, 3). A leaf joint's rotation moves no joint, so its world rotation is not formed."""
+    with rest offsets (22, 3). A leaf joint's rotation moves no joint, so its world rotation is not formed.
+
+    Only the world rotations are chained joint by joint; the 21 bones are then turned by their parents' world
+    rotations in one product and summed along the chains by one product with the ancestor matrix, so the
+    graph holds a few large operations instead of a matrix product and an addition per joint (the rig solve
+    evaluates it, forward and backward, about 60 times per motion).
+    """
     # One unbind instead of a slice per joint: each slice's backward would write a zero tensor of the full
     # (..., 22, 3, 3) size, 22 times per gradient.
     local = rotations.unbind(-3)  # 22 x (..., 3, 3)
-    offsets = rig_offsets.to(rotations.dtype)[:, :, None].unbind(0)  # 22 x (3, 1)
-    positions: list[Tensor] = [root]
     world: dict[int, Tensor] = {sk.PELVIS: local[sk.PELVIS]}
     for joint in range(1, sk.NUM_JOINTS):
-        parent = sk.PARENTS[joint]
-        positions.append(positions[parent] + (world[parent] @ offsets[joint])[..., 0])
         if joint in _PARENT_JOINTS:
-            world[joint] = world[parent] @ local[joint]
-    return torch.stack(positions, dim=-2)
+            world[joint] = world[sk.PARENTS[joint]] @ local[joint]
+    parent_world = torch.stack(
+        [world[sk.PARENTS[j]] for j in range(1, sk.NUM_JOINTS)], dim=-3
+    )  # (..., 21, 3, 3)
+    bones = (parent_world @ rig_offsets.to(rotations.dtype)[1:, :, None])[..., 0]  # (..., 21, 3)
+    chains = _ANCESTOR_BONES.to(rotations.dtype)  # (22, 21)
+    return root[..., None, :] + torch.einsum("jb,...bc->...jc", chains, bones)  # (..., 22, 3)
 
 
 def fit_rig(rig: Rig, joints: Tensor) -> tuple[Tensor, Tensor]:
