@@ -131,3 +131,19 @@ def test_a_bad_length_answers_without_loading_torch():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.split() == ["2", "False"]
     assert "outside 40..196 frames" in result.stderr
+
+
+def test_the_generation_path_imports_neither_matplotlib_nor_scipy():
+    # Both cost 0.3-0.5 s of every `maskcontrol generate` (the time-to-result goal): the top view is drawn with
+    # Pillow and the motion filters are numpy. Library modules import at the top, so importing the modules of
+    # the path (generation, rig solve, folder writing, rendering, features) is what a run imports.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import maskcontrol.apps.folders, maskcontrol.generation.pipeline, maskcontrol.motion.render\n"
+        "print(sorted({m.split('.')[0] for m in sys.modules} & {'matplotlib', 'scipy'}))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "[]"
