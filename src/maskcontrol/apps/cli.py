@@ -364,7 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = commands.add_parser("render", help="render a motion as a 3D stick-figure animation (mp4 or gif)")
     p.add_argument("motion", help="a .npy of joints or features, or a .bvh")
     p.add_argument("-o", "--output", required=True, help="out.mp4 or out.gif")
-    p.add_argument("--top-view", default=None, help="also write a top-view trajectory plot (png)")
+    p.add_argument("--top-view", default=None, help="also write a top-view trajectory plot (.png or .pdf)")
     p.add_argument("--control", default=None, help="a control spec (.json or .npy) to draw as targets")
     p.add_argument("--title", default=None)
     p.set_defaults(handler=cmd_render)
