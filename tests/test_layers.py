@@ -134,9 +134,9 @@ def test_a_bad_length_answers_without_loading_torch():
 
 
 def test_the_generation_path_imports_neither_matplotlib_nor_scipy():
-    # Both cost 0.3-0.5 s of every `maskcontrol generate` (the time-to-result goal): the top view is drawn with
-    # Pillow and the motion filters are numpy. Library modules import at the top, so importing the modules of
-    # the path (generation, rig solve, folder writing, rendering, features) is what a run imports.
+    # Both cost 0.3-0.5 s of every `maskcontrol generate` (the time-to-result goal): the top view is drawn
+    # with Pillow and the motion filters are numpy. Library modules import at the top, so importing the
+    # modules of the path (generation, rig solve, folder writing, rendering, features) is what a run imports.
     import subprocess
     import sys
 
