@@ -2,6 +2,8 @@
 function-level import of our own modules except the command line's lazy ones."""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent / "src" / "maskcontrol"
@@ -102,10 +104,12 @@ def test_no_import_cycles():
             visit(name, [name])
 
 
-def test_public_api_is_importable_and_lazy():
-    import subprocess
-    import sys
+def run_python(code: str) -> subprocess.CompletedProcess:
+    """`code` run by a fresh interpreter (nothing imported yet), its output captured; fails if it fails."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
 
+
+def test_public_api_is_importable_and_lazy():
     import maskcontrol
 
     assert maskcontrol.MaskControlPipeline.__name__ == "MaskControlPipeline"
@@ -115,20 +119,18 @@ def test_public_api_is_importable_and_lazy():
         "import sys, maskcontrol; from maskcontrol.apps.cli import build_parser; build_parser(); "
         "print('torch' in sys.modules)"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "False"  # `import maskcontrol` and the CLI's parser load no torch
+    assert (
+        run_python(code).stdout.strip() == "False"
+    )  # `import maskcontrol` and the CLI's parser load no torch
 
 
 def test_a_bad_length_answers_without_loading_torch():
-    import subprocess
-    import sys
-
     code = (
         "import sys\nfrom maskcontrol.apps.cli import main\n"
         "code = main(['generate', 'a person walks', '--length', '5', '--out', 'never_written'])\n"
         "print(code, 'torch' in sys.modules)\n"
     )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    result = run_python(code)
     assert result.stdout.split() == ["2", "False"]
     assert "outside 40..196 frames" in result.stderr
 
@@ -137,13 +139,9 @@ def test_the_generation_path_imports_neither_matplotlib_nor_scipy():
     # Both cost 0.3-0.5 s of every `maskcontrol generate` (the time-to-result goal): the top view is drawn
     # with Pillow and the motion filters are numpy. Library modules import at the top, so importing the
     # modules of the path (generation, rig solve, folder writing, rendering, features) is what a run imports.
-    import subprocess
-    import sys
-
     code = (
         "import sys\n"
         "import maskcontrol.apps.folders, maskcontrol.generation.pipeline, maskcontrol.motion.render\n"
         "print(sorted({m.split('.')[0] for m in sys.modules} & {'matplotlib', 'scipy'}))\n"
     )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert result.stdout.strip() == "[]"
+    assert run_python(code).stdout.strip() == "[]"
