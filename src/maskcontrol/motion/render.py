@@ -585,14 +585,15 @@ def _draw_segments(draw: ImageDraw.ImageDraw, segments: np.ndarray, fill: Any, w
 
 
 def _draw_polyline(
-    draw: ImageDraw.ImageDraw, points: np.ndarray, raster: _Raster, fill: Any, width: int
+    draw: ImageDraw.ImageDraw, points: np.ndarray, clip_box: tuple[float, float], fill: Any, width: int
 ) -> None:
-    """Draw an (N, 2) pixel polyline with round joins; NaN points break it, far-off parts are cut away.
+    """Draw an (N, 2) pixel polyline with round joins; NaN points break it, parts outside the square
+    `clip_box` (low, high) are cut away.
 
     Repeated points are dropped (NaN ones kept): a line that goes nowhere draws nothing, as in matplotlib.
     """
     points = points[np.concatenate([[True], ~(np.abs(np.diff(points, axis=0)) <= 1e-6).all(1)])]
-    low, high = raster.clip_box
+    low, high = clip_box
     if np.isfinite(points).all() and ((points >= low) & (points <= high)).all():
         if len(points) > 1:
             draw.line(points.ravel().tolist(), fill=fill, width=width, joint="curve")
@@ -760,14 +761,14 @@ def _animation_frames(
                 draw_obstacle(image, draw, view, i)
         if trail:
             trail_px = raster.to_pixels(_project_points(view, pelvis_on_floor[: frame + 1]))
-            _draw_polyline(draw, trail_px, raster, trail_colour, trail_width)
+            _draw_polyline(draw, trail_px, raster.clip_box, trail_colour, trail_width)
 
         # Far chains behind near ones; the head's disc goes on with its chain.
         joints_px = raster.to_pixels(joints_2d)
         for index in np.argsort([-depth[chain].mean() for chain in chains]):
             colour = colours[CHAIN_NAMES[index]]
             points = joints_px[chains[index]]
-            _draw_polyline(draw, points, raster, colour, bone_width)
+            _draw_polyline(draw, points, raster.clip_box, colour, bone_width)
             _draw_discs(draw, np.clip(points, low, high), joint_radius, colour)
             if skeleton.HEAD in skeleton.KINEMATIC_CHAINS[index]:
                 _draw_discs(
@@ -1129,13 +1130,10 @@ def _draw_top_view(
     for joint in np.flatnonzero(has_target.any(0)):
         for point in axes.to_pixels(targets[has_target[:, joint], joint][:, [0, 2]]):
             _draw_marker(draw, point, "x", px(5), _rgb(colour_of[int(joint)]), None, width(1.0))
-    for joint in joint_ids:
-        path = axes.to_pixels(joints[:, joint][:, [0, 2]])  # (T, 2) pixels
-        path = path[np.concatenate([[True], (np.abs(np.diff(path, axis=0)) > 1e-6).any(1)])]
-        if len(path) > 1:
-            draw.line(path.ravel().tolist(), fill=_rgb(colour_of[joint]), width=width(1.8), joint="curve")
-    for joint in joint_ids:
-        path = axes.to_pixels(joints[:, joint][:, [0, 2]])
+    paths = {joint: axes.to_pixels(joints[:, joint][:, [0, 2]]) for joint in joint_ids}  # (T, 2) pixels each
+    for joint, path in paths.items():
+        _draw_polyline(draw, path, (0.0, float(drawn)), _rgb(colour_of[joint]), width(1.8))
+    for joint, path in paths.items():
         for end, kind, size in ((0, "o", 8.0), (-1, "s", 7.0)):
             _draw_marker(draw, path[end], kind, px(size), _rgb(colour_of[joint]), "white", width(1.0))
 
