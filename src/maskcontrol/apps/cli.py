@@ -43,8 +43,10 @@ def cmd_convert(args: argparse.Namespace) -> None:
 
 def cmd_render(args: argparse.Namespace) -> None:
     from maskcontrol.motion.io import load_motion
-    from maskcontrol.motion.render import plot_top_view, render_animation
+    from maskcontrol.motion.render import check_top_view_path, plot_top_view, render_animation
 
+    if args.top_view:
+        check_top_view_path(args.top_view)  # before the video is written
     motion = load_motion(args.motion)
     targets = None
     if args.control:

@@ -1190,6 +1190,12 @@ def _draw_top_view(
     return image.reduce(factor)
 
 
+def check_top_view_path(path: str | os.PathLike[str]) -> Path:
+    """The top view's output path, checked (a supported suffix, not a folder) before anything is drawn, so a
+    caller writing several pictures can refuse a bad one before writing the others."""
+    return _as_output_path(path, TOP_VIEW_SUFFIXES)
+
+
 def _as_joint_ids(joints_to_plot: Sequence[int | str] | None, targets: np.ndarray | None) -> list[int]:
     if joints_to_plot is None:
         targeted = [] if targets is None else np.flatnonzero(np.isfinite(targets).all(-1).any(0)).tolist()
@@ -1252,7 +1258,7 @@ def plot_top_view(
         is not supported.
     """
     joints = _as_joints(joints)
-    output = _as_output_path(path, TOP_VIEW_SUFFIXES)
+    output = check_top_view_path(path)
     targets = _as_targets(targets, len(joints))
     joint_ids = _as_joint_ids(joints_to_plot, targets)
     parsed_obstacles = _as_obstacles(obstacles)
