@@ -40,7 +40,7 @@ run() {  # stage steps batch [extra args]
 }
 run tokenizer 500 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
 run transformer 600 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 1000
-run residual 400 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 1000
+run residual 400 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 1000 --layers 2
 run control 300 --batch-size 16 --lr 2e-4 --warmup 25 --eval-every 1000
 run evaluator 300 --batch-size 32 --lr 2e-4 --warmup 100 --eval-every 500
 echo "== done $(date -u +%FT%TZ)"

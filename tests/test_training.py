@@ -410,3 +410,22 @@ def test_token_cache_gives_the_tokens_of_the_crops(tiny_pipeline, real_features,
         assert agree > 0.9, (record, start, length, float(agree))
     changed = TokenCache.build(tokenizer, normalizer, records[:1], path=tmp_path / "cache.pt")
     assert changed.key != cache.key and len(changed.phases[0]) == 1  # other clips: rebuilt
+
+
+def test_cli_layers_sets_the_residual_transformers_depth(data_dir, base_model_dir, tmp_path, capsys):
+    """`--layers` (the 2-layer residual transformer that fits the bundle) is saved in the component's config
+    and gives that many encoder layers; a stage it does not apply to, or a count below 1, is refused."""
+    from maskcontrol.models.transformer import ResidualTransformer
+
+    model = model_folder(base_model_dir, tmp_path / "m", "residual")
+    assert cli_main(cli_train(data_dir, model, "--steps", "2", "--layers", "1", stage="residual")) == 0
+    residual = load_component(ResidualTransformer, model / "residual")
+    assert residual.config.num_layers == 1 != preset("tiny").residual.num_layers
+    assert sum(isinstance(m, torch.nn.TransformerEncoderLayer) for m in residual.modules()) == 1
+    capsys.readouterr()
+    other = model_folder(base_model_dir, tmp_path / "c", "control")
+    assert cli_main(cli_train(data_dir, other, "--steps", "1", "--layers", "2", stage="control")) == 2
+    assert "--layers applies to the transformer and residual stages" in capsys.readouterr().err
+    assert cli_main(cli_train(data_dir, model, "--steps", "1", "--layers", "0", stage="transformer")) == 2
+    assert "--layers must be at least 1" in capsys.readouterr().err
+    assert not (other / "control").exists()

@@ -81,6 +81,8 @@ def cmd_train(args: argparse.Namespace) -> None:
     env = init_distributed(args.device)
     torch.manual_seed(args.seed)  # the initial weights (torch seeds each process at random otherwise)
     if args.stage == "evaluator":  # the evaluator is the evaluation layer's model, trained by the same loop
+        if args.layers is not None:
+            raise InputError("--layers applies to the transformer and residual stages, not 'evaluator'")
         task = evaluator_stage(Path(args.data), args.preset)
     else:
         task = build_stage(
@@ -94,6 +96,7 @@ def cmd_train(args: argparse.Namespace) -> None:
             logits_weight=args.logits_weight,
             motion_weight=args.motion_weight,
             loss_on=args.loss_on,
+            num_layers=args.layers,
         )
     if args.init_from:
         if args.resume:
@@ -385,6 +388,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, help="the model folder (each stage adds its component)")
     p.add_argument("--preset", default="small", choices=["tiny", "small", "paper"], help="model size")
     p.add_argument("--steps", type=int, default=None, help="optimisation steps (default per stage)")
+    p.add_argument(
+        "--layers",
+        type=int,
+        default=None,
+        help="encoder layers of the transformer or residual stage (default: the preset's)",
+    )
     p.add_argument("--batch-size", type=int, default=None, help="global batch size (default per stage)")
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--warmup", type=int, default=None, help="warm-up steps")

@@ -363,9 +363,18 @@ def build_stage(
     logits_weight: float = 0.5,
     motion_weight: float = 0.5,
     loss_on: str = "masked",
+    num_layers: int | None = None,
 ):
-    """The TrainingTask of one stage, with the preset's architecture (or the one already in model_dir)."""
+    """The TrainingTask of one stage, with the preset's architecture (or the one already in model_dir).
+
+    num_layers overrides the preset's encoder layers of the transformer or residual stage (e.g. a 2-layer
+    residual transformer that fits the bundle); the other stages take their architecture from elsewhere.
+    """
     data_dir, model_dir = Path(data_dir), Path(model_dir)
+    if num_layers is not None and stage not in ("transformer", "residual"):
+        raise InputError(f"--layers applies to the transformer and residual stages, not {stage!r}")
+    if num_layers is not None and num_layers < 1:
+        raise InputError(f"--layers must be at least 1, got {num_layers}")
     text_dim = load_text_encoder(text_encoder).dim if stage == "tokenizer" else None
     if stage == "tokenizer":
         config = preset(preset_name, cond_dim=text_dim)
@@ -376,6 +385,8 @@ def build_stage(
     tokenizer_config = load_component(MotionTokenizer, model_dir / "tokenizer").config
     # The transformers must match the tokenizer actually trained (its codes and layers).
     shared = {"num_codes": tokenizer_config.num_codes, "code_dim": tokenizer_config.code_dim}
+    if num_layers is not None:
+        shared["num_layers"] = num_layers
     if stage == "transformer":
         return TransformerStage(
             data_dir, model_dir, dataclasses.replace(config.transformer, **shared), loss_on=loss_on
