@@ -1,9 +1,10 @@
-"""What the tokenizer's residual quantizer layers hold: codebook use per layer and reconstruction error with the
-first 1, 2, ..., Q layers, on a dataset split's clips (the evidence behind shipping the residual transformer).
+"""What the tokenizer's residual quantizer layers hold: codebook use per layer and reconstruction error with
+the first 1, 2, ..., Q layers, on a dataset split's clips (the evidence behind shipping the residual
+transformer).
 
 usage: python scripts/experiments/residual_layers.py DATA_DIR [--model DIR] [--split val] [--clips 150]
-Prints, per layer, the codes in use and the perplexity of their distribution (256 codes: at most 256), then the
-root-aligned MPJPE (mm) of the decoded motion against the clip's own joints for 1..Q layers.
+Prints, per layer, the codes in use and the perplexity of their distribution (256 codes: at most 256), then
+the root-aligned MPJPE (mm) of the decoded motion against the clip's own joints for 1..Q layers.
 """
 
 import argparse
