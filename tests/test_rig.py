@@ -416,3 +416,39 @@ def test_output_files_follow_the_umask(tmp_path, tiny_model_dir):
         os.umask(previous)
     modes = {p.name: p.stat().st_mode & 0o777 for p in out.iterdir()}
     assert set(modes.values()) == {0o644}, modes
+
+
+def test_the_rig_solve_holds_regions_harder(real_joints, real_features):
+    """`for_rig_solve` scales each library term by its class's `rig_solve_weight` (regions x100, heights x1,
+    other callables unchanged), and with it the rig solve leaves a motion that pokes out of a region much less
+    outside than with the plain weight."""
+    from maskcontrol.generation.objectives import HeightLimit, StayInRegion, WeightedSum
+    from maskcontrol.generation.objectives.base import for_rig_solve
+
+    frames = 196
+    joints = torch.as_tensor(real_joints[:frames], dtype=torch.float32)[None]  # (1, T, 22, 3)
+    features = torch.as_tensor(real_features[:frames], dtype=torch.float32)[None]
+    lengths = torch.tensor([frames])
+    floor = joints[0, :, :, [0, 2]].reshape(-1, 2)
+    low, high = floor.min(0).values, floor.max(0).values
+    center = ((low + high) / 2).tolist()
+    half = float((high - low).max() / 2) - 0.03  # the motion leaves the square by up to 3 cm
+    region = StayInRegion(half_size=half, center=tuple(center), penalty="linear")
+    height = HeightLimit((sk.HEAD,), min_height=0.5)
+    weighted = for_rig_solve(WeightedSum(((1.0, region), (0.5, height))))
+    assert [w for w, _ in weighted.terms] == [100.0, 0.5]
+    assert for_rig_solve(height) is height
+    user = lambda j, n: j[..., 1].mean((1, 2))  # noqa: E731
+    assert for_rig_solve(user) is user
+    from maskcontrol.eval.conditions import PerSampleObjective  # the evaluation's batch of HSI presets
+
+    (per_sample,) = for_rig_solve(PerSampleObjective([region])).objectives
+    assert [w for w, _ in per_sample.terms] == [100.0]
+
+    def outside(objective) -> float:
+        solved = solve_rig(canonical_rig(), joints, features, lengths, objective=objective).joints[0]
+        xz = (solved[:, :, [0, 2]] - torch.tensor(center)).abs()  # (T, 22, 2)
+        return float(torch.relu(xz - half).max())
+
+    plain, held = outside(region), outside(for_rig_solve(region))
+    assert held < 0.5 * plain, (plain, held)

@@ -19,6 +19,7 @@ from maskcontrol.eval.protocols import Protocol
 from maskcontrol.eval.sources import SourceBatch
 from maskcontrol.generation.control import ControlSignal
 from maskcontrol.generation.objectives import HSITask, hsi_preset
+from maskcontrol.generation.objectives.base import for_rig_solve
 from maskcontrol.motion import skeleton as sk
 
 __all__ = ["PerSampleObjective", "control_signals", "hsi_measure", "hsi_tasks", "protocol_mask"]
@@ -64,6 +65,10 @@ class PerSampleObjective:
     def __call__(self, joints: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         losses = [obj(joints[i : i + 1], lengths[i : i + 1]) for i, obj in enumerate(self.objectives)]
         return torch.cat(losses)
+
+    def for_rig_solve(self) -> PerSampleObjective:
+        """The same per sample, each objective as the rig solve weighs it (`objectives.for_rig_solve`)."""
+        return PerSampleObjective([for_rig_solve(objective) for objective in self.objectives])
 
 
 def hsi_tasks(protocol: Protocol, batch: SourceBatch) -> list[HSITask]:

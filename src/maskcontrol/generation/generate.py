@@ -31,6 +31,7 @@ from maskcontrol.generation.logits_optimization import (
     optimize_latent,
     optimize_logits,
 )
+from maskcontrol.generation.objectives.base import for_rig_solve
 from maskcontrol.generation.rig_solve import RigSolution, RigSolveConfig, solve_rig
 from maskcontrol.generation.schedule import OptimizationSchedule, schedule_from_name
 from maskcontrol.generation.targets import (
@@ -201,7 +202,8 @@ def generate_motion(
             control = None
     # The model moves a canonical-size body: the rig's targets and objective are brought to that size.
     scale = rig.scale if rig is not None else 1.0
-    rig_control, rig_objective = control, objective
+    # The rig solve's objective: library terms weighted by their `rig_solve_weight` (regions held harder).
+    rig_control, rig_objective = control, (for_rig_solve(objective) if objective is not None else None)
     if scale != 1.0:
         if control is not None:
             control = ControlTensors(control.targets / scale, control.mask, control.weights)

@@ -69,6 +69,13 @@ class BaseObjective(CombinableObjective):
     """
 
     type_name: ClassVar[str]
+    # How much more the rig solve weighs this objective than Logits Optimization does (`for_rig_solve`):
+    # the rig solve's soft penalty leaves some one-sided constraints a fraction of a millimetre violated.
+    rig_solve_weight: ClassVar[float] = 1.0
+
+    def for_rig_solve(self):
+        """This objective as the rig solve weighs it (x `rig_solve_weight`)."""
+        return self if self.rig_solve_weight == 1.0 else WeightedSum(((self.rig_solve_weight, self),))
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -174,6 +181,14 @@ class WeightedSum(CombinableObjective):
             total = total + weight * objective(joints, lengths)
         return total
 
+    def for_rig_solve(self) -> WeightedSum:
+        """The sum as the rig solve weighs it: each library term x its class's `rig_solve_weight`."""
+        return WeightedSum(
+            tuple(
+                (w * (o.rig_solve_weight if isinstance(o, BaseObjective) else 1.0), o) for w, o in self.terms
+            )
+        )
+
     def to_spec(self) -> dict:
         """{"objectives": [...]} (library and "module:function" objectives only)."""
         entries = []
@@ -182,3 +197,11 @@ class WeightedSum(CombinableObjective):
                 raise TypeError(f"{objective!r} has no spec (only library and module:function objectives do)")
             entries.append({**objective.to_spec(), "weight": weight})
         return {"objectives": entries}
+
+
+def for_rig_solve(objective):
+    """The objective the rig solve uses for `objective`: its own `for_rig_solve()` where it has one (library
+    objectives and their sums: each term scaled by its class's `rig_solve_weight`; batch wrappers pass it on
+    to their parts), else `objective` unchanged (a user's callable)."""
+    method = getattr(objective, "for_rig_solve", None)
+    return method() if callable(method) else objective
