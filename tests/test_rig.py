@@ -422,6 +422,7 @@ def test_the_rig_solve_holds_regions_harder(real_joints, real_features):
     """`for_rig_solve` scales each library term by its class's `rig_solve_weight` (regions x100, heights x1,
     other callables unchanged), and with it the rig solve leaves a motion that pokes out of a region much less
     outside than with the plain weight."""
+    from maskcontrol.eval.conditions import PerSampleObjective  # the evaluation's batch of HSI presets
     from maskcontrol.generation.objectives import HeightLimit, StayInRegion, WeightedSum
     from maskcontrol.generation.objectives.base import for_rig_solve
 
@@ -440,8 +441,6 @@ def test_the_rig_solve_holds_regions_harder(real_joints, real_features):
     assert for_rig_solve(height) is height
     user = lambda j, n: j[..., 1].mean((1, 2))  # noqa: E731
     assert for_rig_solve(user) is user
-    from maskcontrol.eval.conditions import PerSampleObjective  # the evaluation's batch of HSI presets
-
     (per_sample,) = for_rig_solve(PerSampleObjective([region])).objectives
     assert [w for w, _ in per_sample.terms] == [100.0]
 

@@ -76,13 +76,17 @@ def cmd_train(args: argparse.Namespace) -> None:
 
     from maskcontrol.eval.evaluator_training import evaluator_stage
     from maskcontrol.training.loop import TrainConfig, fit, init_distributed
-    from maskcontrol.training.stages import STAGE_DEFAULTS, build_stage, parse_joint_list
+    from maskcontrol.training.stages import (
+        STAGE_DEFAULTS,
+        build_stage,
+        check_num_layers,
+        parse_joint_list,
+    )
 
     env = init_distributed(args.device)
     torch.manual_seed(args.seed)  # the initial weights (torch seeds each process at random otherwise)
     if args.stage == "evaluator":  # the evaluator is the evaluation layer's model, trained by the same loop
-        if args.layers is not None:
-            raise InputError("--layers applies to the transformer and residual stages, not 'evaluator'")
+        check_num_layers(args.stage, args.layers)
         task = evaluator_stage(Path(args.data), args.preset)
     else:
         task = build_stage(

@@ -351,6 +351,14 @@ def parse_joint_list(spec: str) -> tuple[int, ...]:
         raise InputError(str(error)) from None
 
 
+def check_num_layers(stage: str, num_layers: int | None) -> None:
+    """`--layers` (an encoder-layer count) only for the transformer and residual stages, and at least 1."""
+    if num_layers is not None and stage not in ("transformer", "residual"):
+        raise InputError(f"--layers applies to the transformer and residual stages, not {stage!r}")
+    if num_layers is not None and num_layers < 1:
+        raise InputError(f"--layers must be at least 1, got {num_layers}")
+
+
 def build_stage(
     stage: str,
     data_dir: Path,
@@ -371,10 +379,7 @@ def build_stage(
     residual transformer that fits the bundle); the other stages take their architecture from elsewhere.
     """
     data_dir, model_dir = Path(data_dir), Path(model_dir)
-    if num_layers is not None and stage not in ("transformer", "residual"):
-        raise InputError(f"--layers applies to the transformer and residual stages, not {stage!r}")
-    if num_layers is not None and num_layers < 1:
-        raise InputError(f"--layers must be at least 1, got {num_layers}")
+    check_num_layers(stage, num_layers)
     text_dim = load_text_encoder(text_encoder).dim if stage == "tokenizer" else None
     if stage == "tokenizer":
         config = preset(preset_name, cond_dim=text_dim)

@@ -183,11 +183,7 @@ class WeightedSum(CombinableObjective):
 
     def for_rig_solve(self) -> WeightedSum:
         """The sum as the rig solve weighs it: each library term x its class's `rig_solve_weight`."""
-        return WeightedSum(
-            tuple(
-                (w * (o.rig_solve_weight if isinstance(o, BaseObjective) else 1.0), o) for w, o in self.terms
-            )
-        )
+        return WeightedSum(tuple((w, for_rig_solve(o)) for w, o in self.terms))  # nested sums flatten
 
     def to_spec(self) -> dict:
         """{"objectives": [...]} (library and "module:function" objectives only)."""
