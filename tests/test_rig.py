@@ -12,7 +12,14 @@ import torch
 from maskcontrol.apps.cli import main
 from maskcontrol.errors import InputError
 from maskcontrol.generation.control import ControlSignal, check_reachable
-from maskcontrol.generation.rig_solve import CONTACT_JOINTS, RigSolveConfig, foot_contacts, solve_rig
+from maskcontrol.generation.rig_solve import (
+    CONTACT_JOINTS,
+    LEVER_FLOOR,
+    RigSolveConfig,
+    foot_contacts,
+    solve_rig,
+    variable_scales,
+)
 from maskcontrol.generation.targets import ControlTensors
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.bvh import bvh_forward_kinematics, map_bvh_joints, parse_bvh
@@ -191,6 +198,60 @@ def test_rig_solve_meets_targets_plants_feet_and_keeps_the_floor(real_joints):
     assert (
         planted.any() and slip[planted].mean() < 0.25 * before[planted].mean()
     )  # contact frames keep the foot still
+
+
+def test_a_foot_targeted_on_the_ground_keeps_its_contact_one_targeted_in_the_air_loses_it(real_joints):
+    frames = 40
+    motion = torch.as_tensor(real_joints[:frames], dtype=torch.float32)[None]
+    features = torch.zeros(1, frames, 263)
+    features[0, :, 259:263] = 1.0  # the model says: feet in contact throughout
+    motion[..., [sk.LEFT_ANKLE, sk.LEFT_FOOT], 1] = torch.tensor([0.05, 0.02])  # ... and they are low
+    motion[..., [sk.LEFT_ANKLE, sk.LEFT_FOOT], 0] = 0.0  # ... and still
+    targets = motion.clone()
+    targets[0, 20, sk.LEFT_FOOT, 1] = 0.3  # frame 20: the toes raised 30 cm
+    mask = torch.zeros(1, frames, 22, dtype=torch.bool)
+    mask[0, [10, 20], sk.LEFT_FOOT] = True  # frame 10: the toes targeted where they are, on the ground
+    control = ControlTensors(targets, mask, torch.ones(1, frames, 22))
+    solution = solve_rig(
+        canonical_rig(),
+        motion,
+        features,
+        torch.tensor([frames]),
+        control=control,
+        config=RigSolveConfig(iterations=1),
+    )
+    left_toes = solution.contacts[0, :, CONTACT_JOINTS.index(sk.LEFT_FOOT)]
+    assert bool(left_toes[10]) and not bool(left_toes[20]) and bool(left_toes[19])
+
+
+def test_rig_solve_variables_are_scaled_by_the_skeletons_levers():
+    rig = canonical_rig()
+    scales = variable_scales(rig)  # (135,)
+    assert torch.allclose(scales[:3], torch.full((3,), sk.NUM_JOINTS**-0.5))
+    per_joint = scales[3:].reshape(sk.NUM_JOINTS, 6)
+    assert (per_joint == per_joint[:, :1]).all()  # one scale per joint
+    # the pelvis moves the most, a leaf (the head) only itself: the floor
+    assert per_joint[sk.PELVIS, 0] < per_joint[sk.RIGHT_ELBOW, 0] < per_joint[sk.HEAD, 0]
+    assert float(per_joint[sk.HEAD, 0]) == pytest.approx(LEVER_FLOOR**-0.5, rel=1e-5)
+    big = Rig(rig.names, rig.offsets * 2.0, rig.end_sites * 2.0)
+    assert torch.allclose(variable_scales(big)[3:], scales[3:] / 2, rtol=1e-4)  # levers scale with the rig
+
+
+@pytest.mark.parametrize(
+    "joint, offset",
+    [(sk.LEFT_WRIST, (0.1, 0.15, 0.0)), (sk.PELVIS, (0.1, 0.0, 0.1)), (sk.RIGHT_FOOT, (0.0, 0.1, 0.1))],
+)
+def test_the_default_budget_meets_targets_off_the_motion(real_joints, joint, offset):
+    frames = 80
+    motion = torch.as_tensor(real_joints[:frames], dtype=torch.float32)[None]
+    targets = motion.clone()
+    targets[..., joint, :] += torch.tensor(offset)
+    mask = torch.zeros(1, frames, 22, dtype=torch.bool)
+    mask[0, ::8, joint] = True
+    control = ControlTensors(targets, mask, torch.ones(1, frames, 22))
+    features = torch.zeros(1, frames, 263)
+    joints = solve_rig(canonical_rig(), motion, features, torch.tensor([frames]), control=control).joints
+    assert float((joints - targets).norm(dim=-1)[mask].max()) < 0.002
 
 
 def test_foot_contacts_need_the_channel_a_low_foot_and_a_slow_one():

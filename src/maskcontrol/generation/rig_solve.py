@@ -10,7 +10,8 @@ rigid skeleton (`motion.rig.Rig`) by batched L-BFGS on
     and not plainly stepping): no horizontal foot motion between two contact frames,
   - no joint below the floor,
   - smoothness (joint accelerations),
-starting from an inverse-kinematics fit of the rig to the generated joints. It is the constraint-aware cleanup
+starting from an inverse-kinematics fit of the rig to the generated joints, in variables scaled by the
+skeleton's levers (`variable_scales`). It is the constraint-aware cleanup
 production motion tools run after sampling, done with our differentiable kinematics: every file written from
 its result (BVH, npz, joints, features) is one rigid, planted, on-target motion.
 """
@@ -43,13 +44,21 @@ CONTACT_HEIGHTS = (0.10, 0.06, 0.10, 0.06)
 # ... and moves slower than this (m/s, horizontal, on a canonical-size rig): a foot the model moves faster is
 # stepping, whatever its contact channel says.
 CONTACT_SPEED = 2.5
+# Added to every joint's lever (m^2 on a canonical-size rig) in `variable_scales`, so that joints that move
+# no other joint (hands, toes, head) get a finite scale (a floor of 1.0 moves them less: on the bench's inputs
+# 0.030 / 0.088 / 0.32 cm instead of 0.008 / 0.081 / 0.27, foot skating about the same).
+LEVER_FLOOR = 0.1
 
 
 @dataclass(frozen=True)
 class RigSolveConfig(Config):
     """Weights of the rig solve's terms (squared metres per frame unless said) and its budget."""
 
-    iterations: int = 60  # L-BFGS objective evaluations
+    # L-BFGS objective evaluations. Preconditioned, 45 do better than 60 unscaled on the bench's 15 motions
+    # (pelvis at 1-5 frames / every frame / six joints at 25 %, after the `fast` latent stage: average error
+    # 0.008 / 0.081 / 0.27 vs 0.033 / 0.090 / 0.60 cm, foot skating 0.021 / 0.055 / 0.034 vs 0.028 / 0.063 /
+    # 0.031), in three quarters of the time (scripts/experiments/rig_solve_budget.py).
+    iterations: int = 45
     # L-BFGS curvature pairs per motion. The step's cost is memory-bound in history x (T x 135) variables: 10
     # pairs reach the targets, contacts and skating of 30 (zigzag demo, 8 seeds: 0.17 vs 0.19 cm, skating
     # 0.020) in 60 % of the time.
@@ -62,6 +71,8 @@ class RigSolveConfig(Config):
     floor_weight: float = 1000.0  # squared depth of any joint below the floor
     smooth_weight: float = 0.5  # mean squared joint acceleration (m / frame^2)
     rotation_weight: float = 0.01  # squared change of the local rotations from the fit (keeps twists still)
+    # L-BFGS in variables scaled by the skeleton's levers (`variable_scales`): False is the ablation.
+    preconditioned: bool = True
 
     def __post_init__(self) -> None:
         if self.iterations < 0:
@@ -98,6 +109,30 @@ def foot_contacts(features: Tensor, joints: Tensor, lengths: Tensor, *, scale: f
     return channels & low & slow & valid_mask(lengths, joints.shape[1])[..., None]
 
 
+def variable_scales(rig: Rig) -> Tensor:
+    """(3 + 22 * 6,) scale of each rig-solve variable (root translation, then each joint's 6D rotation): the
+    inverse square root of how far a unit change moves the skeleton. A root coordinate moves all 22 joints
+    one for one; a joint's rotation moves each descendant by its lever, the distance between the two in the
+    rest pose (summed squared, plus `LEVER_FLOOR`). L-BFGS in the scaled variables sees a far better
+    conditioned loss: a pelvis rotation and a wrist rotation need the same step size."""
+    rest = torch.as_tensor(rig.rest_positions(), dtype=torch.float32)  # (22, 3)
+    levers = torch.zeros(sk.NUM_JOINTS)
+    for joint in range(1, sk.NUM_JOINTS):  # each joint adds its lever to every ancestor's
+        ancestor = sk.PARENTS[joint]
+        while True:
+            levers[ancestor] += ((rest[joint] - rest[ancestor]) ** 2).sum()
+            if ancestor == sk.PELVIS:
+                break
+            ancestor = sk.PARENTS[ancestor]
+    curvature = torch.cat(
+        [
+            torch.full((3,), float(sk.NUM_JOINTS)),
+            (levers + LEVER_FLOOR * rig.scale**2).repeat_interleave(6),
+        ]
+    )
+    return curvature.rsqrt()
+
+
 def _per_frame_mean(values: Tensor, valid: Tensor) -> Tensor:
     """Mean (B,) of values (B, T, ...) over the frames where valid (B, T) is True and the trailing axes."""
     per_frame = values.flatten(2).mean(-1) if values.dim() > 2 else values  # (B, T)
@@ -124,9 +159,18 @@ def solve_rig(
     pairs = valid[:, 1:] * valid[:, :-1]  # (B, T-1) frame pairs inside the length
     triples = pairs[:, 1:] * pairs[:, :-1]  # (B, T-2)
     contacts = foot_contacts(features, generated, lengths, scale=rig.scale)  # (B, T, 4)
-    if control is not None:  # a targeted foot joint follows its targets, not its contact
-        contacts = contacts & ~control.mask[:, :frames, list(CONTACT_JOINTS)]
-    planted = (contacts[:, 1:] & contacts[:, :-1]).to(dtype)  # (B, T-1, 4) frame pairs both in contact
+    planted = contacts[:, 1:] & contacts[:, :-1]  # (B, T-1, 4) frame pairs both in contact
+    if control is not None:
+        # A foot joint targeted off the ground follows its targets, not its contact; so does one targeted at
+        # both frames of a pair (the targets say how it moves). A foot targeted on the ground at one frame
+        # of a pair stays planted toward the other (six-joint control on the bench's inputs, lever-scaled:
+        # foot skating about 0.03 instead of 0.10 when every targeted frame dropped its contact).
+        targeted = control.mask[:, :frames, list(CONTACT_JOINTS)]  # (B, T, 4)
+        heights = torch.as_tensor(CONTACT_HEIGHTS, dtype=dtype, device=joints.device) * rig.scale
+        raised = control.targets[:, :frames, list(CONTACT_JOINTS), 1] >= heights  # (B, T, 4)
+        contacts = contacts & ~(targeted & raised)
+        planted = contacts[:, 1:] & contacts[:, :-1] & ~(targeted[:, 1:] & targeted[:, :-1])
+    planted = planted.to(dtype)
     offsets = torch.as_tensor(rig.offsets, dtype=dtype)
     root0, rotations0 = fit_rig(rig, generated)
     start_6d = matrix_to_cont6d(rotations0).to(dtype)  # (B, T, 22, 6)
@@ -164,7 +208,17 @@ def solve_rig(
             loss = loss + config.objective_weight * objective(positions, lengths)
         return loss, errors
 
-    solved = minimize_lbfgs(start, objective_fn, config.iterations, history=config.history)
+    if config.preconditioned:
+        scales = variable_scales(rig)  # (135,)
+        step = minimize_lbfgs(
+            torch.zeros_like(start),
+            lambda scaled: objective_fn(start + scaled * scales),
+            config.iterations,
+            history=config.history,
+        )
+        solved = start + step * scales
+    else:
+        solved = minimize_lbfgs(start, objective_fn, config.iterations, history=config.history)
     with torch.no_grad():
         positions, six = pose(solved)
     rotations = cont6d_to_matrix(six)

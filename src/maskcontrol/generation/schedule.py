@@ -82,14 +82,16 @@ SCHEDULES: dict[str, OptimizationSchedule] = {
     # passes per motion).
     "paper": OptimizationSchedule(LogitsOptimization((100,) * 10), LatentOptimization(600)),
     # Our default: no per-step logits optimisation; the final latent by batched L-BFGS from the exact warm
-    # start, on differenced residuals, at most 40 decoder passes (40x fewer than "paper"), each sample
-    # stopping once every target is within 1 cm.
+    # start, on differenced residuals, at most 30 decoder passes (50x fewer than "paper"), each sample
+    # stopping once every target is within 1 cm. The rig solve after it finishes the targets: 30 passes then
+    # the lever-scaled rig solve beat 40 then the unscaled one on every bench case, in less time (session 9,
+    # BENCHMARKS.md).
     "fast": OptimizationSchedule(
         LogitsOptimization(),
-        LatentOptimization(40, "lbfgs", warm_start=True, differenced_residuals=True),
+        LatentOptimization(30, "lbfgs", warm_start=True, differenced_residuals=True),
         0.01,
     ),
-    # "fast" with a 7.5x larger L-BFGS budget, for dense or many-joint control where 40 passes run out before
+    # "fast" with a 10x larger L-BFGS budget, for dense or many-joint control where 30 passes run out before
     # every target is within 1 cm (sparse control stops as early as with "fast").
     "accurate": OptimizationSchedule(
         LogitsOptimization(),
