@@ -10,9 +10,12 @@ A variant is comma-separated `RigSolveConfig` fields plus `lever_floor` (the mod
   iterations=45                      the default
   iterations=45,lever_floor=0.1
 
-usage: python scripts/experiments/rig_solve_budget.py DATA VARIANT [VARIANT ...]
+usage: [CASES=sparse_pelvis,dense_pelvis,multi_joint] [SAMPLES=5] \
+       python scripts/experiments/rig_solve_budget.py DATA VARIANT [VARIANT ...]
+(CASES may also name random_sparse: one of the six standard joints per sample at 1 to 5 frames.)
 """
 
+import os
 import sys
 import time
 
@@ -24,13 +27,27 @@ from maskcontrol.generation import generate as generation
 from maskcontrol.generation import rig_solve
 from maskcontrol.generation.pipeline import MaskControlPipeline
 from maskcontrol.generation.targets import ControlTensors
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.quality import foot_skating_ratio
 from maskcontrol.motion.rig import canonical_rig
 
-CASES = ("sparse_pelvis", "dense_pelvis", "multi_joint")
+CASES = ("sparse_pelvis", "dense_pelvis", "multi_joint", "random_sparse")
+# Beside the bench's cases: one of the six standard joints per sample (as the evaluation's `random` protocol)
+# at 1 to 5 random frames.
+RANDOM_SPARSE = "random_sparse"
 
 
-def captured_inputs(data: str) -> list[dict]:
+def case_mask(name: str, length: int, generator: torch.Generator) -> torch.Tensor:
+    """A (length, 22) control mask of case `name`."""
+    if name != RANDOM_SPARSE:
+        return bench.case_mask(bench.CASES[name], length, length, generator)
+    joints = sk.STANDARD_CONTROL_JOINTS
+    joint = joints[int(torch.randint(len(joints), (1,), generator=generator))]
+    case = bench.BenchCase(RANDOM_SPARSE, (joint,), "1-5", "one of the six at 1 to 5 frames")
+    return bench.case_mask(case, length, length, generator)
+
+
+def captured_inputs(data: str, cases: tuple[str, ...], count: int) -> list[dict]:
     """The rig-solve inputs of the bench's generations at batch 1."""
     captured = []
     solve = generation.solve_rig
@@ -41,12 +58,12 @@ def captured_inputs(data: str) -> list[dict]:
 
     generation.solve_rig = spy
     pipe = MaskControlPipeline.from_pretrained()
-    samples = bench.data_samples(data, 5)
+    samples = bench.data_samples(data, count)
     cond = pipe.encode_text([s.text for s in samples])
-    for name in CASES:
+    for name in cases:
         generator = torch.Generator().manual_seed(0)
         for i, sample in enumerate(samples):
-            mask = bench.case_mask(bench.CASES[name], sample.length, sample.length, generator)[None]
+            mask = case_mask(name, sample.length, generator)[None]
             control = ControlTensors(torch.as_tensor(sample.joints)[None], mask, mask.float())
             generation.generate_motion(
                 pipe.models, cond[i : i + 1], torch.tensor([sample.length]), control=control,
@@ -72,9 +89,9 @@ def parse_variant(text: str) -> tuple[rig_solve.RigSolveConfig, float]:
     return rig_solve.RigSolveConfig(**fields), floor
 
 
-def main(data: str, variants: list[str]) -> None:
+def main(data: str, variants: list[str], cases: tuple[str, ...], count: int) -> None:
     torch.set_num_threads(2)
-    inputs = captured_inputs(data)
+    inputs = captured_inputs(data, cases, count)
     rig = canonical_rig()
     default_floor = rig_solve.LEVER_FLOOR
     for variant in variants:
@@ -102,4 +119,5 @@ def main(data: str, variants: list[str]) -> None:
 if __name__ == "__main__":
     if len(sys.argv) < 3:
         sys.exit(__doc__)
-    main(sys.argv[1], sys.argv[2:])
+    chosen = tuple(os.environ.get("CASES", ",".join(CASES[:3])).split(","))
+    main(sys.argv[1], sys.argv[2:], chosen, int(os.environ.get("SAMPLES", 5)))

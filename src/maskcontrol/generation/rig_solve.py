@@ -45,8 +45,8 @@ CONTACT_HEIGHTS = (0.10, 0.06, 0.10, 0.06)
 # stepping, whatever its contact channel says.
 CONTACT_SPEED = 2.5
 # Added to every joint's lever (m^2 on a canonical-size rig) in `variable_scales`, so that joints that move
-# no other joint (hands, toes, head) get a finite scale (a floor of 1.0 moves them less: on the bench's inputs
-# 0.030 / 0.088 / 0.32 cm instead of 0.008 / 0.081 / 0.27, foot skating about the same).
+# no other joint (hands, toes, head) get a finite scale (a floor of 1.0 moves them less: on the bench's inputs,
+# 45 evaluations, 0.030 / 0.088 / 0.32 cm instead of 0.008 / 0.081 / 0.27, foot skating about the same).
 LEVER_FLOOR = 0.1
 
 
@@ -54,11 +54,13 @@ LEVER_FLOOR = 0.1
 class RigSolveConfig(Config):
     """Weights of the rig solve's terms (squared metres per frame unless said) and its budget."""
 
-    # L-BFGS objective evaluations. Preconditioned, 45 do better than 60 unscaled on the bench's 15 motions
-    # (pelvis at 1-5 frames / every frame / six joints at 25 %, after the `fast` latent stage: average error
-    # 0.008 / 0.081 / 0.27 vs 0.033 / 0.090 / 0.60 cm, foot skating 0.021 / 0.055 / 0.034 vs 0.028 / 0.063 /
-    # 0.031), in three quarters of the time (scripts/experiments/rig_solve_budget.py).
-    iterations: int = 45
+    # L-BFGS objective evaluations. With the lever scaling, on the bench's 5 motions per case after the `fast`
+    # latent stage (pelvis at 1-5 frames / every frame / six joints at 25 %; one of the six at 1-5 frames, 16
+    # motions): average error 0.007 / 0.063 / 0.22 / 0.081 cm against 0.033 / 0.090 / 0.60 / 0.079 unscaled,
+    # foot skating 0.023 / 0.054 / 0.038 / 0.082 against 0.028 / 0.063 / 0.031 / 0.093. 45 evaluations
+    # would meet the targets about as well in three quarters of the time, but leave the feet skating more
+    # (0.118 on the random joint): the contact term converges slowest (scripts/experiments/rig_solve_budget.py).
+    iterations: int = 60
     # L-BFGS curvature pairs per motion. The step's cost is memory-bound in history x (T x 135) variables: 10
     # pairs reach the targets, contacts and skating of 30 (zigzag demo, 8 seeds: 0.17 vs 0.19 cm, skating
     # 0.020) in 60 % of the time.

@@ -84,7 +84,7 @@ SCHEDULES: dict[str, OptimizationSchedule] = {
     # Our default: no per-step logits optimisation; the final latent by batched L-BFGS from the exact warm
     # start, on differenced residuals, at most 30 decoder passes (50x fewer than "paper"), each sample
     # stopping once every target is within 1 cm. The rig solve after it finishes the targets: 30 passes then
-    # the lever-scaled rig solve beat 40 then the unscaled one on every bench case, in less time (session 9,
+    # the lever-scaled rig solve meet the targets better than 40 then the unscaled one (session 9,
     # BENCHMARKS.md).
     "fast": OptimizationSchedule(
         LogitsOptimization(),
