@@ -45,8 +45,9 @@ CONTACT_HEIGHTS = (0.10, 0.06, 0.10, 0.06)
 # stepping, whatever its contact channel says.
 CONTACT_SPEED = 2.5
 # Added to every joint's lever (m^2 on a canonical-size rig) in `variable_scales`, so that joints that move
-# no other joint (hands, toes, head) get a finite scale (a floor of 1.0 moves them less: on the bench's inputs,
-# 45 evaluations, 0.030 / 0.088 / 0.32 cm instead of 0.008 / 0.081 / 0.27, foot skating about the same).
+# no other joint (hands, toes, head) get a finite scale (a floor of 1.0 moves them less: on the bench's
+# inputs, 45 evaluations, 0.030 / 0.088 / 0.32 cm instead of 0.008 / 0.081 / 0.27, foot skating about the
+# same).
 LEVER_FLOOR = 0.1
 
 
@@ -59,7 +60,8 @@ class RigSolveConfig(Config):
     # motions): average error 0.007 / 0.063 / 0.22 / 0.081 cm against 0.033 / 0.090 / 0.60 / 0.079 unscaled,
     # foot skating 0.023 / 0.054 / 0.038 / 0.082 against 0.028 / 0.063 / 0.031 / 0.093. 45 evaluations
     # would meet the targets about as well in three quarters of the time, but leave the feet skating more
-    # (0.118 on the random joint): the contact term converges slowest (scripts/experiments/rig_solve_budget.py).
+    # (0.118 on the random joint): the contact term converges slowest
+    # (scripts/experiments/rig_solve_budget.py).
     iterations: int = 60
     # L-BFGS curvature pairs per motion. The step's cost is memory-bound in history x (T x 135) variables: 10
     # pairs reach the targets, contacts and skating of 30 (zigzag demo, 8 seeds: 0.17 vs 0.19 cm, skating
@@ -165,8 +167,8 @@ def solve_rig(
     if control is not None:
         # A foot joint targeted off the ground follows its targets, not its contact; so does one targeted at
         # both frames of a pair (the targets say how it moves). A foot targeted on the ground at one frame
-        # of a pair stays planted toward the other (six-joint control on the bench's inputs, lever-scaled:
-        # foot skating about 0.03 instead of 0.10 when every targeted frame dropped its contact).
+        # of a pair stays planted toward the other (six-joint control on the bench's inputs, lever-scaled, 45
+        # evaluations: foot skating 0.035 instead of 0.104 when every targeted frame dropped its contact).
         targeted = control.mask[:, :frames, list(CONTACT_JOINTS)]  # (B, T, 4)
         heights = torch.as_tensor(CONTACT_HEIGHTS, dtype=dtype, device=joints.device) * rig.scale
         raised = control.targets[:, :frames, list(CONTACT_JOINTS), 1] >= heights  # (B, T, 4)
