@@ -539,11 +539,15 @@ def test_hsi_head_height():
     assert isinstance(task.text, str) and task.text
 
 
-def test_hsi_barrier_objective_equals_measure():
+def test_hsi_barrier_objective_is_the_measure_plus_a_floor():
     task = ob.hsi_preset("barrier", 80)
-    joints = torch.randn(4, 80, 22, 3)
+    joints = torch.randn(4, 80, 22, 3).abs()  # above the floor: the objective is ProgMoGen's loss
     lengths = torch.full((4,), 80)
     assert torch.allclose(task.objective(joints, lengths), task.measure(joints, lengths)["constraint_error"])
+    sunk = joints.clone()
+    sunk[..., 1] -= 2.0  # the whole body 2 m into the ground meets the feet and the low head...
+    assert torch.all(task.objective(joints, lengths) >= 0)
+    assert torch.all(task.objective(sunk, lengths) > task.measure(sunk, lengths)["constraint_error"] + 1.0)
     joints[:, :, sk.HEAD, 1] = 1.6
     joints[:, 40, sk.HEAD, 1] = 0.4
     joints[:, 40, list(sk.FEET), 1] = 0.0

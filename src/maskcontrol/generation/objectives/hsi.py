@@ -35,6 +35,11 @@ HEAD_HEIGHT_TOLERANCE = 0.05  # m; a head-height sample is unsuccessful if any k
 BARRIER_HIGH = 1.5  # m; head above this at the first and last frames
 BARRIER_LOW = 0.5  # m; head below this at the middle frame
 SQUARE_HALF_SIZE = 1.0  # m; every joint inside |x| <= 1, |z| <= 1
+# Weight of the floor term the barrier objective adds to ProgMoGen's loss (every joint at or above y = 0,
+# linear hinge, mean over frames and joints): the loss alone is met by sinking the whole body into the ground
+# (24 motions: the lowest joint down to 24 m below the floor before the rig solve, 13 of 24 finished motions
+# then unsuccessful; with the floor term at 1 / 4 / 16: 4 / 5 / 1 of 24).
+BARRIER_FLOOR_WEIGHT = 16.0
 # Locomotion captions of ProgMoGen's my_data/test_plane_v0.txt (used for the barrier and square tasks).
 HSI_PROMPTS = (
     "a man walks forwards and then stops.",
@@ -170,7 +175,9 @@ def hsi_preset(
     head_height: head y equals head_heights at frames 0, L//2, L-1; loss (y-h)^2 with the middle frame x2
         (ProgMoGen: 2*eq(mid) + eq(0) + eq(L-1)); measure: MAE, and unsuccessful when any error >= 0.05 m.
     barrier: head above 1.5 m at frames 0 and L-1 and below 0.5 m at L//2, both feet at y <= 0 at L//2; the
-        objective equals ProgMoGen's loss (linear hinges, weights 1/6, 1/6, 1/6 and 1/2), as does the measure.
+        measure is ProgMoGen's loss (linear hinges, weights 1/6, 1/6, 1/6 and 1/2), the objective that loss
+        plus a floor (`BARRIER_FLOOR_WEIGHT` x every joint's depth below y = 0), so that the body ducks
+        instead of sinking.
     square: all joints inside |x|, |z| <= 1 m; objective: StayInRegion (linear distance outside the square);
         measure: ProgMoGen's per-axis hinge mean over the valid frames.
     """
@@ -194,6 +201,7 @@ def hsi_preset(
             (1 / 6, HeightLimit((sk.HEAD,), min_height=high, frames=(last, last + 1), penalty="linear")),
             (1 / 6, HeightLimit((sk.HEAD,), max_height=low, frames=(middle, middle + 1), penalty="linear")),
             (1 / 2, HeightLimit(sk.FEET, max_height=0.0, frames=(middle, middle + 1), penalty="linear")),
+            (BARRIER_FLOOR_WEIGHT, HeightLimit(sk.ALL_JOINTS, min_height=0.0, penalty="linear")),
         )
         measure = functools.partial(_preset_measure, name, length, None)
         return HSITask(text or HSI_PROMPTS[0], WeightedSum(terms), measure)
