@@ -512,3 +512,11 @@ def test_the_rig_solve_holds_regions_harder(real_joints, real_features):
 
     plain, held = outside(region), outside(for_rig_solve(region))
     assert held < 0.5 * plain, (plain, held)
+
+
+def test_ancestors_walk_the_kinematic_chains_up_to_the_pelvis():
+    for chain in sk.KINEMATIC_CHAINS:
+        tip = chain[-1]
+        assert sk.ancestors(tip)[: len(chain) - 1] == tuple(reversed(chain[:-1]))
+        assert sk.ancestors(tip)[-1] == sk.PELVIS
+    assert sk.ancestors(sk.PELVIS) == ()

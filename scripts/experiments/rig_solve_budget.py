@@ -7,8 +7,8 @@ and max control error (cm), foot skating and seconds per motion.
 
 A variant is comma-separated `RigSolveConfig` fields plus `lever_floor` (the module's LEVER_FLOOR), e.g.
   preconditioned=0,iterations=60     the unscaled solve of sessions 6-8
-  iterations=45                      the default
-  iterations=45,lever_floor=0.1
+  iterations=60                      the default
+  iterations=45,lever_floor=1.0
 
 usage: [CASES=sparse_pelvis,dense_pelvis,multi_joint] [SAMPLES=5] \
        python scripts/experiments/rig_solve_budget.py DATA VARIANT [VARIANT ...]
@@ -31,10 +31,10 @@ from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.quality import foot_skating_ratio
 from maskcontrol.motion.rig import canonical_rig
 
-CASES = ("sparse_pelvis", "dense_pelvis", "multi_joint", "random_sparse")
 # Beside the bench's cases: one of the six standard joints per sample (as the evaluation's `random` protocol)
 # at 1 to 5 random frames.
 RANDOM_SPARSE = "random_sparse"
+CASES = ("sparse_pelvis", "dense_pelvis", "multi_joint", RANDOM_SPARSE)
 
 
 def case_mask(name: str, length: int, generator: torch.Generator) -> torch.Tensor:

@@ -98,13 +98,19 @@ class RigSolution:
     contacts: Tensor  # (B, T, 4) bool, foot contacts [left ankle, left foot, right ankle, right foot]
 
 
+def _low_enough_for_contact(heights: Tensor, scale: float) -> Tensor:
+    """(..., 4) bool: contact-joint heights (..., 4) (in `CONTACT_JOINTS` order) below `CONTACT_HEIGHTS` on a
+    rig `scale` times the canonical size."""
+    return heights < torch.as_tensor(CONTACT_HEIGHTS, dtype=heights.dtype, device=heights.device) * scale
+
+
 def foot_contacts(features: Tensor, joints: Tensor, lengths: Tensor, *, scale: float = 1.0) -> Tensor:
     """(B, T, 4) bool: the model's foot-contact channels of `features` (B, T, 263) where the joint is also
     near the floor in `joints` (B, T, 22, 3) (heights `CONTACT_HEIGHTS` x `scale`, the rig's size) and slower
     than CONTACT_SPEED x `scale`; False after each length."""
     channels = features[..., FOOT_CONTACT] > 0.5  # (B, T, 4)
     feet = joints[..., list(CONTACT_JOINTS), :]  # (B, T, 4, 3)
-    low = feet[..., 1] < torch.as_tensor(CONTACT_HEIGHTS, dtype=joints.dtype, device=joints.device) * scale
+    low = _low_enough_for_contact(feet[..., 1], scale)
     step = (feet[:, 1:, :, [0, 2]] - feet[:, :-1, :, [0, 2]]).norm(dim=-1) * sk.FPS  # (B, T-1, 4) m/s
     speed = torch.cat(
         [step, step[:, -1:]], dim=1
@@ -122,12 +128,8 @@ def variable_scales(rig: Rig) -> Tensor:
     rest = torch.as_tensor(rig.rest_positions(), dtype=torch.float32)  # (22, 3)
     levers = torch.zeros(sk.NUM_JOINTS)
     for joint in range(1, sk.NUM_JOINTS):  # each joint adds its lever to every ancestor's
-        ancestor = sk.PARENTS[joint]
-        while True:
+        for ancestor in sk.ancestors(joint):
             levers[ancestor] += ((rest[joint] - rest[ancestor]) ** 2).sum()
-            if ancestor == sk.PELVIS:
-                break
-            ancestor = sk.PARENTS[ancestor]
     curvature = torch.cat(
         [
             torch.full((3,), float(sk.NUM_JOINTS)),
@@ -170,8 +172,7 @@ def solve_rig(
         # of a pair stays planted toward the other (six-joint control on the bench's inputs, lever-scaled, 45
         # evaluations: foot skating 0.035 instead of 0.104 when every targeted frame dropped its contact).
         targeted = control.mask[:, :frames, list(CONTACT_JOINTS)]  # (B, T, 4)
-        heights = torch.as_tensor(CONTACT_HEIGHTS, dtype=dtype, device=joints.device) * rig.scale
-        raised = control.targets[:, :frames, list(CONTACT_JOINTS), 1] >= heights  # (B, T, 4)
+        raised = ~_low_enough_for_contact(control.targets[:, :frames, list(CONTACT_JOINTS), 1], rig.scale)
         contacts = contacts & ~(targeted & raised)
         planted = contacts[:, 1:] & contacts[:, :-1] & ~(targeted[:, 1:] & targeted[:, :-1])
     planted = planted.to(dtype)

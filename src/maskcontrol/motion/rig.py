@@ -38,10 +38,8 @@ def _ancestor_bones() -> Tensor:
     from the root to joint j."""
     chains = torch.zeros(sk.NUM_JOINTS, sk.NUM_JOINTS - 1)
     for joint in range(1, sk.NUM_JOINTS):
-        ancestor = joint
-        while ancestor != sk.PELVIS:
-            chains[joint, ancestor - 1] = 1.0
-            ancestor = sk.PARENTS[ancestor]
+        for on_chain in (joint, *sk.ancestors(joint)[:-1]):  # the pelvis has no bone of its own
+            chains[joint, on_chain - 1] = 1.0
     return chains
 
 

@@ -94,6 +94,16 @@ PARENTS: tuple[int, ...] = (
     RIGHT_ELBOW,
 )
 
+
+def ancestors(joint: int) -> tuple[int, ...]:
+    """The joints above `joint` in the tree, its parent first and the pelvis last (() for the pelvis)."""
+    chain = []
+    while PARENTS[joint] >= 0:
+        joint = PARENTS[joint]
+        chain.append(joint)
+    return tuple(chain)
+
+
 # The five kinematic chains of HumanML3D (`t2m_kinematic_chain`), each starting at its root joint.
 RIGHT_LEG_CHAIN = (PELVIS, RIGHT_HIP, RIGHT_KNEE, RIGHT_ANKLE, RIGHT_FOOT)
 LEFT_LEG_CHAIN = (PELVIS, LEFT_HIP, LEFT_KNEE, LEFT_ANKLE, LEFT_FOOT)
