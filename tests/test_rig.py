@@ -17,6 +17,7 @@ from maskcontrol.generation.rig_solve import (
     LEVER_FLOOR,
     RigSolveConfig,
     foot_contacts,
+    planted_reference,
     solve_rig,
     variable_scales,
 )
@@ -198,6 +199,46 @@ def test_rig_solve_meets_targets_plants_feet_and_keeps_the_floor(real_joints):
     assert (
         planted.any() and slip[planted].mean() < 0.25 * before[planted].mean()
     )  # contact frames keep the foot still
+
+
+def test_planted_reference_holds_each_contact_run_at_its_mean():
+    generator = torch.Generator().manual_seed(0)
+    joints = torch.randn(2, 10, 22, 3, generator=generator)
+    contacts = torch.zeros(2, 10, 4, dtype=torch.bool)
+    slot = CONTACT_JOINTS.index(sk.LEFT_ANKLE)
+    contacts[0, 2:5, slot] = True  # two runs of the left ankle in sample 0
+    contacts[0, 7:9, slot] = True
+    reference = planted_reference(joints, contacts)
+    for run in (slice(2, 5), slice(7, 9)):
+        held = reference[0, run, sk.LEFT_ANKLE]
+        mean = joints[0, run, sk.LEFT_ANKLE].mean(0)
+        assert torch.allclose(held[:, [0, 2]], mean[[0, 2]].expand(len(held), 2), atol=1e-6)  # still
+        assert torch.equal(held[:, 1], joints[0, run, sk.LEFT_ANKLE, 1])  # at its own heights
+    others = torch.ones(2, 10, 22, dtype=torch.bool)
+    others[0, 2:5, sk.LEFT_ANKLE] = others[0, 7:9, sk.LEFT_ANKLE] = False
+    assert torch.equal(reference[others], joints[others])  # everything else untouched
+
+
+def test_the_planted_reference_plants_a_sliding_foot_in_fewer_evaluations(real_joints):
+    frames = 60
+    motion = torch.as_tensor(real_joints[:frames], dtype=torch.float32).clone()
+    motion[..., 0] += torch.linspace(0, 0.3, frames)[:, None]  # the whole body drifts 30 cm sideways
+    features = torch.zeros(1, frames, 263)
+    features[0, :, 259:263] = 1.0  # the model says: feet in contact throughout
+    slips = []
+    for planted in (False, True):
+        solution = solve_rig(
+            canonical_rig(),
+            motion[None],
+            features,
+            torch.tensor([frames]),
+            config=RigSolveConfig(iterations=20, planted_reference=planted),
+        )
+        joints, contacts = solution.joints[0], solution.contacts[0]
+        both = contacts[1:] & contacts[:-1]
+        step = (joints[1:, list(CONTACT_JOINTS)] - joints[:-1, list(CONTACT_JOINTS)])[..., [0, 2]]
+        slips.append(float(step.norm(dim=-1)[both].mean()))
+    assert slips[1] < 0.5 * slips[0]
 
 
 def test_a_foot_targeted_on_the_ground_keeps_its_contact_one_targeted_in_the_air_loses_it(real_joints):

@@ -1,14 +1,16 @@
 """Which features the evaluator reads, and what that does to text-to-motion FID and R-precision.
 
-The same generations (protocol t2m, the first LIMIT test captions, one repeat, bundled model) evaluated as:
+The same generations (protocol t2m or any other, the first LIMIT test captions, one repeat, bundled model)
+evaluated as:
   decoder      the decoder's own 263 features (the "no rig solve" row of `evaluate --compare-finish`)
   joints       features recomputed from the decoder's joints by `joints_to_features` (as the dataset's are
                computed from its joints, and as `features.npy` is written)
   joints+GROUP the same, with one channel group (root, ric, rot, vel, contact) put back from the decoder
   rig          features recomputed from the rig solve's joints (the finished row)
 
-usage: python scripts/experiments/feature_channels.py THREADS DATA_DIR LIMIT VARIANTS
+usage: python scripts/experiments/feature_channels.py THREADS DATA_DIR LIMIT VARIANTS [PROTOCOL [DENSITY]]
        e.g. 1 runs/synth20k_v11 64 decoder,joints,joints+rot,joints+vel,rig
+            1 runs/synth20k_v11 64 decoder,joints,joints+rot,rig,rig+rot random 1
 """
 
 import sys
@@ -19,8 +21,10 @@ import torch
 from maskcontrol.eval.evaluator_loading import load_evaluator
 from maskcontrol.eval.generators import GeneratedBatch
 from maskcontrol.eval.loop import evaluate
+from maskcontrol.generation.control import stack_controls
 from maskcontrol.generation.generate import generate_motion
 from maskcontrol.generation.pipeline import MaskControlPipeline, default_model_dir
+from maskcontrol.generation.targets import ControlTensors
 from maskcontrol.motion import feature_layout as F
 from maskcontrol.motion.features import joints_to_features
 from maskcontrol.motion.rig import canonical_rig
@@ -50,10 +54,16 @@ def generator_for(pipeline: MaskControlPipeline, variant: str):
     def generate(request) -> GeneratedBatch:
         seed = torch.Generator()
         seed.manual_seed(int(request.seed))
+        control = None
+        if request.control is not None:
+            control = ControlTensors(*stack_controls(list(request.control), int(max(request.lengths))))
         result = generate_motion(
             pipeline.models,
             pipeline.encode_text(list(request.texts)),
             torch.tensor(request.lengths),
+            control=control,
+            objective=request.objective,
+            use_control_branch=request.use_control_branch,
             schedule=request.schedule,
             rig=canonical_rig() if base == "rig" else None,
             generator=seed,
@@ -72,6 +82,8 @@ def generator_for(pipeline: MaskControlPipeline, variant: str):
 
 def main() -> None:
     threads, data, limit, variants = sys.argv[1:5]
+    protocol = sys.argv[5] if len(sys.argv) > 5 else "t2m"
+    density = sys.argv[6] if len(sys.argv) > 6 else None
     torch.set_num_threads(int(threads))
     model_dir = default_model_dir()
     pipeline = MaskControlPipeline.from_pretrained(model_dir)
@@ -79,8 +91,9 @@ def main() -> None:
     for variant in variants.split(","):
         result = evaluate(
             None,
-            "t2m",
+            protocol,
             data,
+            density=density,
             limit=int(limit),
             repeats=1,
             finish=False,

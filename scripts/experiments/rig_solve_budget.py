@@ -6,8 +6,9 @@ motions that reach the rig solve, then solves each again per variant and prints 
 and max control error (cm), foot skating and seconds per motion.
 
 A variant is comma-separated `RigSolveConfig` fields plus `lever_floor` (the module's LEVER_FLOOR), e.g.
-  preconditioned=0,iterations=60     the unscaled solve of sessions 6-8
-  iterations=60                      the default
+  preconditioned=0,iterations=60,planted_reference=0     the unscaled solve of sessions 6-8
+  iterations=60,planted_reference=0                      session 9's default
+  iterations=45                                          the default
   iterations=45,lever_floor=1.0
 
 usage: [CASES=sparse_pelvis,dense_pelvis,multi_joint] [SAMPLES=5] \
@@ -80,7 +81,7 @@ def parse_variant(text: str) -> tuple[rig_solve.RigSolveConfig, float]:
         key, value = part.split("=")
         if key == "lever_floor":
             floor = float(value)
-        elif key == "preconditioned":
+        elif key in ("preconditioned", "planted_reference"):
             fields[key] = value in ("1", "true", "True")
         elif key in ("iterations", "history"):
             fields[key] = int(value)

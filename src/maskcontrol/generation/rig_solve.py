@@ -4,16 +4,17 @@ under the constraints.
 The generated joints come from the model's root-relative positions, whose bone lengths change from frame to
 frame. The rig solve finds the root translation (B, T, 3) and the local joint rotations (B, T, 22, 6D) of a
 rigid skeleton (`motion.rig.Rig`) by batched L-BFGS on
-  - staying close to the generated joints (positions and frame-to-frame velocities),
+  - staying close to the generated joints (positions and frame-to-frame velocities), with each foot held
+    still over each of its contact runs (`planted_reference`),
   - the joint targets (the same loss as Logits Optimization) and the objective,
   - feet planted where they are in contact (the model's foot-contact channels, with the foot near the floor
     and not plainly stepping): no horizontal foot motion between two contact frames,
   - no joint below the floor,
   - smoothness (joint accelerations),
-starting from an inverse-kinematics fit of the rig to the generated joints, in variables scaled by the
-skeleton's levers (`variable_scales`). It is the constraint-aware cleanup
-production motion tools run after sampling, done with our differentiable kinematics: every file written from
-its result (BVH, npz, joints, features) is one rigid, planted, on-target motion.
+starting from an inverse-kinematics fit of the rig to that planted copy, in variables scaled by the
+skeleton's levers (`variable_scales`). It is the constraint-aware cleanup production motion tools run after
+sampling, done with our differentiable kinematics: every file written from its result (BVH, npz, joints,
+features) is one rigid, planted, on-target motion.
 """
 
 from __future__ import annotations
@@ -55,14 +56,13 @@ LEVER_FLOOR = 0.1
 class RigSolveConfig(Config):
     """Weights of the rig solve's terms (squared metres per frame unless said) and its budget."""
 
-    # L-BFGS objective evaluations. With the lever scaling, on the bench's 5 motions per case after the `fast`
-    # latent stage (pelvis at 1-5 frames / every frame / six joints at 25 %; one of the six at 1-5 frames, 16
-    # motions): average error 0.007 / 0.063 / 0.22 / 0.081 cm against 0.033 / 0.090 / 0.60 / 0.079 unscaled,
-    # foot skating 0.023 / 0.054 / 0.038 / 0.082 against 0.028 / 0.063 / 0.031 / 0.093. 45 evaluations
-    # would meet the targets about as well in three quarters of the time, but leave the feet skating more
-    # (0.118 on the random joint): the contact term converges slowest
-    # (scripts/experiments/rig_solve_budget.py).
-    iterations: int = 60
+    # L-BFGS objective evaluations. From the planted reference, on 8 motions per case after `fast`'s 20
+    # latent passes (pelvis at 1-5 frames / every frame / six joints at 25 % / one of the six at 1-5 frames):
+    # average error 0.018 / 0.101 / 0.418 / 0.051 cm, foot skating 0.031 / 0.046 / 0.039 / 0.047 at 45
+    # evaluations; 60 reach 0.009 / 0.091 / 0.306 / 0.059 cm, skating 0.024 / 0.046 / 0.037 / 0.046, in a
+    # third more time (scripts/experiments/rig_solve_budget.py; session 9's 60 from the sliding reference
+    # left the random joint's feet skating 0.090).
+    iterations: int = 45
     # L-BFGS curvature pairs per motion. The step's cost is memory-bound in history x (T x 135) variables: 10
     # pairs reach the targets, contacts and skating of 30 (zigzag demo, 8 seeds: 0.17 vs 0.19 cm, skating
     # 0.020) in 60 % of the time.
@@ -77,6 +77,10 @@ class RigSolveConfig(Config):
     rotation_weight: float = 0.01  # squared change of the local rotations from the fit (keeps twists still)
     # L-BFGS in variables scaled by the skeleton's levers (`variable_scales`): False is the ablation.
     preconditioned: bool = True
+    # Start from, and stay close to, a planted copy of the generated motion (`planted_reference`) instead of
+    # the sliding one; False is the ablation (one of the six joints at 1-5 frames, 16 motions, 60 evaluations:
+    # foot skating 0.082 -> 0.038, average error 0.081 -> 0.063 cm).
+    planted_reference: bool = True
 
     def __post_init__(self) -> None:
         if self.iterations < 0:
@@ -139,6 +143,32 @@ def variable_scales(rig: Rig) -> Tensor:
     return curvature.rsqrt()
 
 
+def planted_reference(joints: Tensor, contacts: Tensor) -> Tensor:
+    """A copy of `joints` (B, T, 22, 3) with each contact joint held still over each of its contact runs:
+    over a run of consecutive contact frames of `contacts` (B, T, 4) (`CONTACT_JOINTS` order), the joint's
+    horizontal position is its mean over the run (its height is kept). The rig solve's closeness terms then
+    pull a planted foot toward where it stands instead of along the model's slide."""
+    batch, frames = contacts.shape[:2]
+    feet = joints[:, :, list(CONTACT_JOINTS)][..., [0, 2]]  # (B, T, 4, 2)
+    on = contacts.permute(0, 2, 1).reshape(-1, frames)  # (B*4, T)
+    starts = on & ~torch.nn.functional.pad(on[:, :-1], (1, 0))  # first frame of each run
+    run = starts.cumsum(1) * on  # (B*4, T) run number from 1, 0 off contact
+    runs = int(run.max()) + 1
+    flat = feet.permute(0, 2, 1, 3).reshape(-1, frames, 2)  # (B*4, T, 2)
+    options = dict(dtype=flat.dtype, device=flat.device)
+    index = run[..., None].expand(-1, -1, 2)  # (B*4, T, 2)
+    sums = torch.zeros(flat.shape[0], runs, 2, **options).scatter_add_(1, index, flat)
+    counts = torch.zeros(flat.shape[0], runs, **options).scatter_add_(1, run, on.to(flat.dtype))
+    means = sums / counts.clamp_min(1)[..., None]  # (B*4, runs, 2)
+    held = torch.where(on[..., None], means.gather(1, index), flat)
+    held = held.reshape(batch, 4, frames, 2).permute(0, 2, 1, 3)  # (B, T, 4, 2)
+    reference = joints.clone()
+    for slot, joint in enumerate(CONTACT_JOINTS):
+        reference[:, :, joint, 0] = held[:, :, slot, 0]
+        reference[:, :, joint, 2] = held[:, :, slot, 1]
+    return reference
+
+
 def _per_frame_mean(values: Tensor, valid: Tensor) -> Tensor:
     """Mean (B,) of values (B, T, ...) over the frames where valid (B, T) is True and the trailing axes."""
     per_frame = values.flatten(2).mean(-1) if values.dim() > 2 else values  # (B, T)
@@ -177,6 +207,8 @@ def solve_rig(
         planted = contacts[:, 1:] & contacts[:, :-1] & ~(targeted[:, 1:] & targeted[:, :-1])
     planted = planted.to(dtype)
     offsets = torch.as_tensor(rig.offsets, dtype=dtype)
+    if config.planted_reference:
+        generated = planted_reference(generated, contacts)
     root0, rotations0 = fit_rig(rig, generated)
     start_6d = matrix_to_cont6d(rotations0).to(dtype)  # (B, T, 22, 6)
     start = torch.cat([root0.to(dtype), start_6d.flatten(2)], dim=-1)  # (B, T, 3 + 22 * 6)

@@ -82,16 +82,16 @@ SCHEDULES: dict[str, OptimizationSchedule] = {
     # passes per motion).
     "paper": OptimizationSchedule(LogitsOptimization((100,) * 10), LatentOptimization(600)),
     # Our default: no per-step logits optimisation; the final latent by batched L-BFGS from the exact warm
-    # start, on differenced residuals, at most 30 decoder passes (50x fewer than "paper"), each sample
-    # stopping once every target is within 1 cm. The rig solve after it finishes the targets: 30 passes then
-    # the lever-scaled rig solve meet the targets better than 40 then the unscaled one (session 9,
-    # BENCHMARKS.md).
+    # start, on differenced residuals, at most 20 decoder passes (80x fewer than "paper"), each sample
+    # stopping once every target is within 1 cm. The rig solve after it finishes the targets: 20 passes then
+    # 45 rig-solve evaluations from the planted reference give the FID and control error of 30 then 60 in
+    # three quarters of the time (session 10, BENCHMARKS.md "What was tried").
     "fast": OptimizationSchedule(
         LogitsOptimization(),
-        LatentOptimization(30, "lbfgs", warm_start=True, differenced_residuals=True),
+        LatentOptimization(20, "lbfgs", warm_start=True, differenced_residuals=True),
         0.01,
     ),
-    # "fast" with a 10x larger L-BFGS budget, for dense or many-joint control where 30 passes run out before
+    # "fast" with a 15x larger L-BFGS budget, for dense or many-joint control where 20 passes run out before
     # every target is within 1 cm (sparse control stops as early as with "fast").
     "accurate": OptimizationSchedule(
         LogitsOptimization(),
