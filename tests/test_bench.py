@@ -286,3 +286,32 @@ def test_schedule_rejects_unknown_optimizer_and_round_trips():
         LogitsOptimization((10, -1))
     for schedule in schedules.SCHEDULES.values():
         assert OptimizationSchedule.from_dict(schedule.to_dict()) == schedule
+
+
+def test_an_objective_gets_the_latent_stages_objective_budget(tiny_pipeline, monkeypatch):
+    stage = LatentOptimization(20, "lbfgs", objective_iterations=30)
+    assert stage.for_guidance(has_objective=True).iterations == 30
+    assert stage.for_guidance(has_objective=False) == stage
+    assert LatentOptimization(20).for_guidance(has_objective=True).iterations == 20  # None: the same budget
+    with pytest.raises(ValueError, match="non-negative"):
+        LatentOptimization(20, objective_iterations=-1)
+    budgets = []
+    optimize = generation.optimize_latent
+    monkeypatch.setattr(
+        generation,
+        "optimize_latent",
+        lambda latent, decode, loss, stage, **kw: (
+            budgets.append(stage.iterations) or optimize(latent, decode, loss, stage, **kw)
+        ),
+    )
+    schedule = OptimizationSchedule(latent=LatentOptimization(2, "lbfgs", objective_iterations=3))
+    cond = torch.zeros(1, tiny_pipeline.transformer.config.cond_dim)
+    lengths = torch.tensor([16])
+    height = lambda joints, lengths: joints[..., sk.HEAD, 1].mean(-1)  # noqa: E731
+    generation.generate_motion(tiny_pipeline.models, cond, lengths, objective=height, schedule=schedule)
+    targets = torch.zeros(1, 16, 22, 3)
+    mask = torch.zeros(1, 16, 22, dtype=torch.bool)
+    mask[0, 5, sk.PELVIS] = True
+    control = ControlTensors(targets, mask, mask.float())
+    generation.generate_motion(tiny_pipeline.models, cond, lengths, control=control, schedule=schedule)
+    assert budgets == [3, 2]

@@ -613,7 +613,11 @@ def _component_split(clock: _Clock, total: float, motions: int) -> dict:
 def scaled_schedule(schedule: OptimizationSchedule, scale: float) -> OptimizationSchedule:
     """The schedule with every iteration count multiplied by `scale` (rounded; 0 keeps 0)."""
     logits = LogitsOptimization(tuple(int(round(i * scale)) for i in schedule.logits.iterations))
-    latent = dataclasses.replace(schedule.latent, iterations=int(round(schedule.latent.iterations * scale)))
+    stage = schedule.latent
+    objective = None if stage.objective_iterations is None else int(round(stage.objective_iterations * scale))
+    latent = dataclasses.replace(
+        stage, iterations=int(round(stage.iterations * scale)), objective_iterations=objective
+    )
     return dataclasses.replace(schedule, logits=logits, latent=latent)
 
 

@@ -258,7 +258,7 @@ def generate_motion(
     bar.update(1)
 
     # 3. The final continuous latent.
-    stage = schedule.latent
+    stage = schedule.latent.for_guidance(has_objective=objective is not None)
     if guided and stage.iterations > 0:
         if control is not None and stage.warm_start:
             latent = warm_start_latent(

@@ -7,7 +7,7 @@ stops early once every joint target is within `tolerance`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from maskcontrol.errors import InputError
 from maskcontrol.models.config import Config
@@ -47,14 +47,23 @@ class LatentOptimization(Config):
     # Loss on joint targets with residuals differenced along each joint's controlled frames
     # (`targets.differenced_target_loss`): the same minimisers, better conditioned.
     differenced_residuals: bool = False
+    # The budget when the guidance has an objective (regions, heights, ...; None: `iterations`). Joint targets
+    # are finished by the rig solve's target term; an objective's hinge-like losses are met mostly here.
+    objective_iterations: int | None = None
 
     def __post_init__(self) -> None:
-        if self.iterations < 0:
+        if self.iterations < 0 or (self.objective_iterations is not None and self.objective_iterations < 0):
             raise ValueError("latent iterations must be non-negative")
         if self.optimizer not in LATENT_OPTIMIZERS:
             raise ValueError(
                 f"latent optimizer must be one of {', '.join(LATENT_OPTIMIZERS)}, got {self.optimizer!r}"
             )
+
+    def for_guidance(self, *, has_objective: bool) -> LatentOptimization:
+        """This stage with the budget of a guidance with or without an objective."""
+        if not has_objective or self.objective_iterations is None:
+            return self
+        return replace(self, iterations=self.objective_iterations)
 
 
 @dataclass(frozen=True)
@@ -85,10 +94,11 @@ SCHEDULES: dict[str, OptimizationSchedule] = {
     # start, on differenced residuals, at most 20 decoder passes (80x fewer than "paper"), each sample
     # stopping once every target is within 1 cm. The rig solve after it finishes the targets: 20 passes then
     # 45 rig-solve evaluations from the planted reference give the FID and control error of 30 then 60 in
-    # three quarters of the time (session 10, BENCHMARKS.md "What was tried").
+    # three quarters of the time (session 10, BENCHMARKS.md "What was tried"). With an objective, 30 passes:
+    # at 20 the 2 m square of HSI-3 was left by 12.5 % of the finished motions, at 30 by none (64 x 2).
     "fast": OptimizationSchedule(
         LogitsOptimization(),
-        LatentOptimization(20, "lbfgs", warm_start=True, differenced_residuals=True),
+        LatentOptimization(20, "lbfgs", warm_start=True, differenced_residuals=True, objective_iterations=30),
         0.01,
     ),
     # "fast" with a 15x larger L-BFGS budget, for dense or many-joint control where 20 passes run out before
