@@ -561,3 +561,20 @@ def test_ancestors_walk_the_kinematic_chains_up_to_the_pelvis():
         assert sk.ancestors(tip)[: len(chain) - 1] == tuple(reversed(chain[:-1]))
         assert sk.ancestors(tip)[-1] == sk.PELVIS
     assert sk.ancestors(sk.PELVIS) == ()
+
+
+def test_an_objective_gets_the_rig_solves_objective_budget(real_joints):
+    frames = 40
+    motion = torch.as_tensor(real_joints[:frames], dtype=torch.float32)[None]
+    calls = []
+
+    def lower_head(joints, lengths):  # (B, T, 22, 3) -> (B,)
+        calls.append(1)
+        return joints[..., sk.HEAD, 1].mean(-1)
+
+    config = RigSolveConfig(iterations=3, objective_iterations=7)
+    features = torch.zeros(1, frames, 263)
+    solve_rig(canonical_rig(), motion, features, torch.tensor([frames]), objective=lower_head, config=config)
+    assert 3 < len(calls) <= 7
+    with pytest.raises(ValueError, match="non-negative"):
+        RigSolveConfig(objective_iterations=-1)

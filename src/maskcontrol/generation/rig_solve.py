@@ -63,6 +63,9 @@ class RigSolveConfig(Config):
     # third more time (scripts/experiments/rig_solve_budget.py; session 9's 60 from the sliding reference
     # left the random joint's feet skating 0.090).
     iterations: int = 45
+    # ... and when there is an objective: its hinge-like terms converge slower (HSI-2 barrier, 64 x 2,
+    # unsuccessful 27.3 % +- 3.2 % at 45 evaluations, 20.3 % +- 2.2 % at 60).
+    objective_iterations: int = 60
     # L-BFGS curvature pairs per motion. The step's cost is memory-bound in history x (T x 135) variables: 10
     # pairs reach the targets, contacts and skating of 30 (zigzag demo, 8 seeds: 0.17 vs 0.19 cm, skating
     # 0.020) in 60 % of the time.
@@ -83,7 +86,7 @@ class RigSolveConfig(Config):
     planted_reference: bool = True
 
     def __post_init__(self) -> None:
-        if self.iterations < 0:
+        if self.iterations < 0 or self.objective_iterations < 0:
             raise ValueError("iterations must be non-negative")
         if self.history < 1:
             raise ValueError("history must be at least 1")
@@ -245,17 +248,18 @@ def solve_rig(
             loss = loss + config.objective_weight * objective(positions, lengths)
         return loss, errors
 
+    evaluations = config.objective_iterations if objective is not None else config.iterations
     if config.preconditioned:
         scales = variable_scales(rig)  # (135,)
         step = minimize_lbfgs(
             torch.zeros_like(start),
             lambda scaled: objective_fn(start + scaled * scales),
-            config.iterations,
+            evaluations,
             history=config.history,
         )
         solved = start + step * scales
     else:
-        solved = minimize_lbfgs(start, objective_fn, config.iterations, history=config.history)
+        solved = minimize_lbfgs(start, objective_fn, evaluations, history=config.history)
     with torch.no_grad():
         positions, six = pose(solved)
     rotations = cont6d_to_matrix(six)
