@@ -166,9 +166,8 @@ def planted_reference(joints: Tensor, contacts: Tensor) -> Tensor:
     held = torch.where(on[..., None], means.gather(1, index), flat)
     held = held.reshape(batch, 4, frames, 2).permute(0, 2, 1, 3)  # (B, T, 4, 2)
     reference = joints.clone()
-    for slot, joint in enumerate(CONTACT_JOINTS):
-        reference[:, :, joint, 0] = held[:, :, slot, 0]
-        reference[:, :, joint, 2] = held[:, :, slot, 1]
+    reference[:, :, list(CONTACT_JOINTS), 0] = held[..., 0]
+    reference[:, :, list(CONTACT_JOINTS), 2] = held[..., 1]
     return reference
 
 
