@@ -18,6 +18,7 @@ from maskcontrol.generation.rig_solve import (
     RigSolveConfig,
     foot_contacts,
     planted_reference,
+    polish_targets,
     solve_rig,
     variable_scales,
 )
@@ -239,6 +240,86 @@ def test_the_planted_reference_plants_a_sliding_foot_in_fewer_evaluations(real_j
         step = (joints[1:, list(CONTACT_JOINTS)] - joints[:-1, list(CONTACT_JOINTS)])[..., [0, 2]]
         slips.append(float(step.norm(dim=-1)[both].mean()))
     assert slips[1] < 0.5 * slips[0]
+
+
+def _rig_variable(rig, joints):
+    """Rig-solve variables (1, T, 135) of the rig fitted to joints (T, 22, 3)."""
+    from maskcontrol.motion.quaternion import matrix_to_cont6d
+
+    root, rotations = fit_rig(rig, torch.as_tensor(joints, dtype=torch.float32)[None])
+    return torch.cat([root, matrix_to_cont6d(rotations).flatten(2)], dim=-1)
+
+
+def _posed(rig, variable):
+    from maskcontrol.motion.quaternion import cont6d_to_matrix
+
+    six = variable[..., 3:].unflatten(-1, (sk.NUM_JOINTS, 6))
+    return forward_kinematics(torch.as_tensor(rig.offsets), variable[..., :3], cont6d_to_matrix(six))
+
+
+def test_the_target_polish_meets_sparse_targets_holds_contacts_and_leaves_far_frames_alone(real_joints):
+    rig = canonical_rig()
+    frames = 40
+    variable = _rig_variable(rig, real_joints[:frames])
+    before = _posed(rig, variable)  # (1, T, 22, 3)
+    targets = before.clone()
+    mask = torch.zeros(1, frames, 22, dtype=torch.bool)
+    mask[0, [10, 25], sk.PELVIS] = True
+    mask[0, [10, 30], sk.RIGHT_WRIST] = True
+    targets[0, 10, sk.PELVIS] += torch.tensor([0.01, -0.015, 0.01])  # 2 cm off: L-BFGS's leftover, larger
+    targets[0, 25, sk.PELVIS] += torch.tensor([-0.01, 0.0, 0.015])
+    targets[0, [10, 30], sk.RIGHT_WRIST] += torch.tensor([0.02, 0.02, -0.01])
+    contacts = torch.zeros(1, frames, 4, dtype=torch.bool)
+    contacts[..., CONTACT_JOINTS.index(sk.LEFT_FOOT)] = True  # the left toes planted throughout
+    control = ControlTensors(targets, mask, torch.ones(1, frames, 22))
+    after = _posed(rig, polish_targets(rig, variable, control, contacts, torch.tensor([frames]), radius=2))
+    error = (after - targets).norm(dim=-1)[mask]
+    assert error.max() < 1e-3  # on the targets (they were 1.8-3 cm away)
+    moved = (after - before).norm(dim=-1)[0]  # (T, 22)
+    assert moved[[10, 25], sk.LEFT_FOOT].max() < 1e-3  # the planted toes stay where they are
+    assert moved[[10, 25], sk.PELVIS].min() > 0.015  # ... while the pelvis moved onto its targets
+    assert moved[:8].max() < 1e-9 and moved[33:].max() < 1e-9  # beyond the blend radius nothing moves
+    assert 0 < moved[8, sk.PELVIS] < moved[9, sk.PELVIS] < moved[10, sk.PELVIS]  # a fall-off, not a pop
+    bones = sk.bone_lengths(after[0].numpy())[:, 1:]
+    assert bones.std(0).max() < 1e-5  # still the rigid rig
+
+
+def test_the_target_polish_takes_a_bounded_step_toward_an_unreachable_target(real_joints):
+    rig = canonical_rig()
+    frames = 12
+    variable = _rig_variable(rig, real_joints[:frames])
+    before = _posed(rig, variable)
+    targets = before.clone()
+    targets[0, 6, sk.RIGHT_WRIST, 1] += 5.0  # 5 m up: no arm reaches it
+    mask = torch.zeros(1, frames, 22, dtype=torch.bool)
+    mask[0, 6, sk.RIGHT_WRIST] = True
+    control = ControlTensors(targets, mask, torch.ones(1, frames, 22))
+    contacts = torch.zeros(1, frames, 4, dtype=torch.bool)
+    after = _posed(rig, polish_targets(rig, variable, control, contacts, torch.tensor([frames])))
+    assert torch.isfinite(after).all()
+    assert (after - before).norm(dim=-1).max() < 2.0  # moved toward it, not thrown across the scene
+    assert after[0, 6, sk.RIGHT_WRIST, 1] > before[0, 6, sk.RIGHT_WRIST, 1]
+
+
+def test_the_rig_solve_polishes_only_when_asked(real_joints):
+    frames = 40
+    motion = torch.as_tensor(real_joints[:frames], dtype=torch.float32)[None]
+    targets = motion.clone()
+    targets[0, ::8, sk.PELVIS, 0] += 0.03
+    mask = torch.zeros(1, frames, 22, dtype=torch.bool)
+    mask[0, ::8, sk.PELVIS] = True
+    control = ControlTensors(targets, mask, torch.ones(1, frames, 22))
+    features = torch.zeros(1, frames, 263)
+    errors = []
+    for polish in (0, 3):
+        config = RigSolveConfig(iterations=5, polish_iterations=polish)
+        joints = solve_rig(
+            canonical_rig(), motion, features, torch.tensor([frames]), control=control, config=config
+        )
+        errors.append(float((joints.joints - targets).norm(dim=-1)[mask].mean()))
+    assert errors[1] < 0.1 * errors[0]
+    with pytest.raises(ValueError):
+        RigSolveConfig(polish_iterations=-1)
 
 
 def test_a_foot_targeted_on_the_ground_keeps_its_contact_one_targeted_in_the_air_loses_it(real_joints):

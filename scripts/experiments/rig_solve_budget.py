@@ -10,6 +10,7 @@ A variant is comma-separated `RigSolveConfig` fields plus `lever_floor` (the mod
   iterations=60,planted_reference=0                      session 9's default
   iterations=45                                          the default
   iterations=45,lever_floor=1.0
+  polish_iterations=0                                    without the target polish (session 10's solve)
 
 usage: [CASES=sparse_pelvis,dense_pelvis,multi_joint] [SAMPLES=5] \
        python scripts/experiments/rig_solve_budget.py DATA VARIANT [VARIANT ...]
@@ -83,7 +84,7 @@ def parse_variant(text: str) -> tuple[rig_solve.RigSolveConfig, float]:
             floor = float(value)
         elif key in ("preconditioned", "planted_reference"):
             fields[key] = value in ("1", "true", "True")
-        elif key in ("iterations", "history"):
+        elif key in ("iterations", "objective_iterations", "history", "polish_iterations", "polish_radius"):
             fields[key] = int(value)
         else:
             fields[key] = float(value)

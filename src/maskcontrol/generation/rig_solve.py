@@ -50,6 +50,11 @@ CONTACT_SPEED = 2.5
 # inputs, 45 evaluations, 0.030 / 0.088 / 0.32 cm instead of 0.008 / 0.081 / 0.27, foot skating about the
 # same).
 LEVER_FLOOR = 0.1
+# The target polish's damping (scaled variables, m^2) and the longest step it takes at a frame (in the scaled
+# variables, about metres of skeleton motion): a target the rig cannot reach gets a bounded step, not a limb
+# thrown out of the motion.
+POLISH_DAMPING = 1e-4
+POLISH_MAX_STEP = 0.3
 
 
 @dataclass(frozen=True)
@@ -84,10 +89,23 @@ class RigSolveConfig(Config):
     # the sliding one; False is the ablation (one of the six joints at 1-5 frames, 16 motions, 60 evaluations:
     # foot skating 0.082 -> 0.038, average error 0.081 -> 0.063 cm).
     planted_reference: bool = True
+    # Gauss-Newton steps of the target polish after L-BFGS (`polish_targets`; 0 is the ablation). On the 8
+    # motions per case above (45 evaluations): average error 0.018 / 0.101 / 0.418 / 0.051 cm without, 0.000 /
+    # 0.020 / 0.060 / 0.001 cm with 3 steps (largest 0.10 / 1.03 / 5.85 / 0.22 -> 0.00 / 0.39 / 2.82 / 0.01),
+    # foot skating 0.031 / 0.046 / 0.041 / 0.047, about 0.1 s per motion on one thread (session 10's captured
+    # inputs; `CASES=...,random_sparse SAMPLES=8 scripts/experiments/rig_solve_budget.py DATA
+    # polish_iterations=0 polish_iterations=3` measures it on the bundled model).
+    polish_iterations: int = 3
+    # Frames on each side of a targeted frame that its polish correction is blended into (a cos^2
+    # fall-off); more is smoother but averages the corrections of neighbouring targets (4: six joints
+    # 0.109 cm, largest 3.52).
+    polish_radius: int = 2
 
     def __post_init__(self) -> None:
-        if self.iterations < 0 or self.objective_iterations < 0:
+        if self.iterations < 0 or self.objective_iterations < 0 or self.polish_iterations < 0:
             raise ValueError("iterations must be non-negative")
+        if self.polish_radius < 0:
+            raise ValueError("polish_radius must be non-negative")
         if self.history < 1:
             raise ValueError("history must be at least 1")
         weights = [getattr(self, name) for name in self.__dataclass_fields__ if name.endswith("_weight")]
@@ -171,6 +189,83 @@ def planted_reference(joints: Tensor, contacts: Tensor) -> Tensor:
     return reference
 
 
+def _pose(offsets: Tensor, variable: Tensor) -> tuple[Tensor, Tensor]:
+    """Joint positions (B, T, 22, 3) and 6D rotations (B, T, 22, 6) of rig-solve variables
+    (B, T, 3 + 22 * 6)."""
+    six = variable[..., 3:].unflatten(-1, (sk.NUM_JOINTS, 6))
+    return forward_kinematics(offsets, variable[..., :3], cont6d_to_matrix(six)), six
+
+
+def polish_targets(
+    rig: Rig,
+    variable: Tensor,
+    control: ControlTensors,
+    contacts: Tensor,
+    lengths: Tensor,
+    *,
+    iterations: int = 3,
+    radius: int = 2,
+) -> Tensor:
+    """Rig-solve variables (B, T, 3 + 22 * 6) moved onto the control targets by Gauss-Newton steps that hold
+    the contact joints still.
+
+    L-BFGS balances the targets against every other term and stops a few millimetres short (most on the
+    pelvis, whose targets pull against planted feet). Each step here linearises, frame by frame, the targeted
+    joints' positions and those of the contact joints in contact (`contacts` (B, T, 4), not targeted) in the
+    lever-scaled variables, and takes the damped least-squares step (the smallest change of the skeleton)
+    that moves the targeted joints onto their targets while the contact joints stay where they are. Each
+    targeted frame's step is blended into the `radius` frames on either side (a cos^2 fall-off; a weighted
+    average where targeted frames overlap), so a sparse keyframe does not pop out of the motion. A frame's
+    step is at most `POLISH_MAX_STEP` long (unreachable targets are met as far as the rig goes).
+    """
+    batch, frames = variable.shape[:2]
+    offsets = torch.as_tensor(rig.offsets, dtype=variable.dtype)
+    # The same rotations with unit, orthogonal 6D columns: the lever scales assume them.
+    six = matrix_to_cont6d(cont6d_to_matrix(variable[..., 3:].unflatten(-1, (sk.NUM_JOINTS, 6))))
+    variable = torch.cat([variable[..., :3], six.flatten(2)], dim=-1)
+    scales = variable_scales(rig).to(variable.dtype)  # (135,)
+    mask = control.mask[:, :frames]  # (B, T, 22)
+    joints = sorted(set(torch.nonzero(mask.any((0, 1))).flatten().tolist()) | set(CONTACT_JOINTS))
+    targeted = mask[:, :, joints]  # (B, T, J)
+    held = torch.zeros_like(targeted)
+    for column, joint in enumerate(joints):
+        if joint in CONTACT_JOINTS:
+            held[..., column] = contacts[..., CONTACT_JOINTS.index(joint)] & ~targeted[..., column]
+    rows = 3 * len(joints)
+    active = (targeted | held).repeat_interleave(3, dim=-1).to(variable.dtype)  # (B, T, R)
+    wanted = targeted.repeat_interleave(3, dim=-1).to(variable.dtype)  # (B, T, R): rows with a residual
+    has_target = targeted.any(-1).to(variable.dtype)  # (B, T)
+    targets = control.targets[:, :frames, joints].flatten(2)  # (B, T, R)
+    offsets_in_time = torch.arange(-radius, radius + 1, dtype=variable.dtype)
+    kernel = (torch.cos(0.5 * torch.pi * offsets_in_time / (radius + 1)) ** 2)[None, None]  # (1, 1, K)
+    coverage = torch.nn.functional.conv1d(has_target[:, None], kernel, padding=radius)[:, 0]  # (B, T)
+    valid = valid_mask(lengths, frames).to(variable.dtype)[..., None]  # (B, T, 1)
+    basis = torch.eye(rows, dtype=variable.dtype).unflatten(1, (len(joints), 3))  # (R, J, 3)
+    basis = basis[:, None, None].expand(rows, batch, frames, len(joints), 3)
+    for _ in range(iterations):
+        step = torch.zeros_like(variable, requires_grad=True)
+        with torch.enable_grad():
+            positions = _pose(offsets, variable + step * scales)[0][:, :, joints]  # (B, T, J, 3)
+            (jacobian,) = torch.autograd.grad(positions, step, basis, is_grads_batched=True)  # (R, B, T, 135)
+        jacobian = jacobian.permute(1, 2, 0, 3) * active[..., None]  # (B, T, R, 135)
+        residual = (targets - positions.detach().flatten(2)) * wanted  # (B, T, R)
+        normal = jacobian @ jacobian.transpose(-1, -2)  # (B, T, R, R)
+        normal = normal + POLISH_DAMPING * torch.eye(rows, dtype=variable.dtype)
+        frame_step = (jacobian.transpose(-1, -2) @ torch.linalg.solve(normal, residual[..., None]))[..., 0]
+        length = frame_step.norm(dim=-1, keepdim=True)  # (B, T, 1)
+        frame_step = frame_step * (POLISH_MAX_STEP / length.clamp_min(POLISH_MAX_STEP))
+        frame_step = frame_step * has_target[..., None]  # (B, T, 135)
+        blended = (
+            torch.nn.functional.conv1d(
+                frame_step.transpose(1, 2).flatten(0, 1)[:, None], kernel, padding=radius
+            )[:, 0]
+            .unflatten(0, (batch, -1))
+            .transpose(1, 2)
+        )  # (B, T, 135)
+        variable = variable + blended / coverage.clamp_min(1.0)[..., None] * scales * valid
+    return variable
+
+
 def _per_frame_mean(values: Tensor, valid: Tensor) -> Tensor:
     """Mean (B,) of values (B, T, ...) over the frames where valid (B, T) is True and the trailing axes."""
     per_frame = values.flatten(2).mean(-1) if values.dim() > 2 else values  # (B, T)
@@ -216,15 +311,8 @@ def solve_rig(
     start = torch.cat([root0.to(dtype), start_6d.flatten(2)], dim=-1)  # (B, T, 3 + 22 * 6)
     generated_motion = generated[:, 1:] - generated[:, :-1]  # (B, T-1, 22, 3)
 
-    def pose(variable: Tensor) -> tuple[Tensor, Tensor]:
-        root = variable[..., :3]
-        six = variable[..., 3:].reshape(batch, frames, sk.NUM_JOINTS, 6)
-        rotations = cont6d_to_matrix(six)  # (B, T, 22, 3, 3)
-        positions = forward_kinematics(offsets, root, rotations)  # (B, T, 22, 3)
-        return positions, six
-
     def objective_fn(variable: Tensor) -> tuple[Tensor, Tensor | None]:
-        positions, six = pose(variable)
+        positions, six = _pose(offsets, variable)
         motion = positions[:, 1:] - positions[:, :-1]  # (B, T-1, 22, 3)
         loss = config.position_weight * _per_frame_mean(((positions - generated) ** 2).sum(-1), valid)
         loss = loss + config.velocity_weight * _per_frame_mean(
@@ -259,8 +347,18 @@ def solve_rig(
         solved = start + step * scales
     else:
         solved = minimize_lbfgs(start, objective_fn, evaluations, history=config.history)
+    if control is not None and config.polish_iterations > 0:
+        solved = polish_targets(
+            rig,
+            solved.detach(),
+            control,
+            contacts,
+            lengths,
+            iterations=config.polish_iterations,
+            radius=config.polish_radius,
+        )
     with torch.no_grad():
-        positions, six = pose(solved)
+        positions, six = _pose(offsets, solved)
     rotations = cont6d_to_matrix(six)
     positions = positions * valid[..., None, None]
     return RigSolution(solved[..., :3], rotations, positions, contacts)
