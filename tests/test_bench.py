@@ -315,3 +315,30 @@ def test_an_objective_gets_the_latent_stages_objective_budget(tiny_pipeline, mon
     control = ControlTensors(targets, mask, mask.float())
     generation.generate_motion(tiny_pipeline.models, cond, lengths, control=control, schedule=schedule)
     assert budgets == [3, 2]
+
+
+def test_an_extrapolated_time_is_never_below_the_measured_run(monkeypatch):
+    """On a loaded machine the run at 0 iterations can take longer than the run at the scale: the
+    extrapolation then keeps the measured run's time (the full schedule contains it), not a negative one."""
+
+    def measured(seconds):
+        split = {k: seconds / len(bench.COMPONENTS) for k in bench.COMPONENTS}
+        return {
+            "seconds_per_motion": seconds,
+            "seconds_per_call": [seconds],
+            "cpu_seconds_per_motion": seconds,
+            "breakdown": {"seconds_per_motion": split},
+        }
+
+    calls = iter([measured(1.0), measured(0.8)])  # at 0 iterations, then at the scale
+    monkeypatch.setattr(bench, "_measure", lambda *args, **kwargs: next(calls))
+    out = bench._extrapolated(None, [], SMALL_PAPER, 0.5, torch.device("cpu"), 3, None)
+    assert out["seconds_per_motion"] == 0.8 and out["cpu_seconds_per_motion"] == 0.8
+    calls = iter([measured(0.2), measured(0.5)])  # the usual case: a line through the two
+    out = bench._extrapolated(None, [], SMALL_PAPER, 0.5, torch.device("cpu"), 3, None)
+    effective = bench._iterations(bench.scaled_schedule(SMALL_PAPER, 0.5), 3) / bench._iterations(
+        SMALL_PAPER, 3
+    )
+    assert (
+        out["seconds_per_motion"] == pytest.approx(0.2 + 0.3 / effective) and out["seconds_per_motion"] > 0.5
+    )

@@ -643,7 +643,9 @@ def _extrapolated(
     at_scale = _measure(models, items, small, device, rig, with_errors=False)
 
     def line(a: float, b: float) -> float:
-        return a + (b - a) / effective
+        # Never below the run at `scale`, which the full schedule contains (on a loaded machine the run at 0
+        # iterations can take longer than it, and the line would fall below zero).
+        return max(b, a + (b - a) / effective)
 
     out = dict(at_scale)
     out["seconds_per_motion"] = line(at_zero["seconds_per_motion"], at_scale["seconds_per_motion"])
