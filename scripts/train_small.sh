@@ -5,13 +5,14 @@
 #   INIT_MODEL_DIR (e.g. src/maskcontrol/pretrained/default): start each stage from that model's component
 #   (fine-tuning) instead of random weights; its normaliser is kept so the weights stay valid, and the
 #   components the run does not train are copied from it.
-#   STAGES="transformer control" limits the stages (default: all five, in order).
+#   STAGES="transformer control" limits the stages (default: all six, in order). The decoder stage fine-tunes
+#   the tokenizer's decoder in place on the folder's own generated tokens (after the transformers it samples).
 #   Every stage checkpoints atomically every 250 steps and resumes from its last checkpoint when run again, so
 #   the campaign survives being killed: run the same command again.
 set -euo pipefail
 DATA=${1:?data folder}; MODEL=${2:?model folder}; SCALE=${3:-1}; INIT=${4:-}
 MC=${MC:-.venv/bin/maskcontrol}
-STAGES=${STAGES:-tokenizer transformer residual control evaluator}
+STAGES=${STAGES:-tokenizer transformer residual decoder control evaluator}
 DATA_N=${DATA_N:-20000}; DATA_SEED=${DATA_SEED:-11}
 steps() { python3 -c "print(max(1, int($1 * $SCALE)))"; }
 if [ ! -f "$DATA/train.txt" ]; then
@@ -41,6 +42,7 @@ run() {  # stage steps batch [extra args]
 run tokenizer 500 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
 run transformer 600 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 1000
 run residual 400 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 1000 --layers 2
+run decoder 60 --batch-size 16 --lr 1e-4 --warmup 50 --eval-every 200
 run control 300 --batch-size 16 --lr 2e-4 --warmup 25 --eval-every 1000
 run evaluator 300 --batch-size 32 --lr 2e-4 --warmup 100 --eval-every 500
 echo "== done $(date -u +%FT%TZ)"

@@ -22,11 +22,13 @@ import torch
 from servers import free_port
 
 from maskcontrol.apps.cli import main as cli_main
+from maskcontrol.data.dataset import MotionRecord
 from maskcontrol.errors import InputError
-from maskcontrol.models.checkpoint import load_component
+from maskcontrol.models.checkpoint import load_component, load_model_normalizer
 from maskcontrol.models.config import preset
 from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.models.transformer import MaskedTransformer
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.training.loop import (
     DUMP_RANK_STATE_ENV,
     Distributed,
@@ -429,3 +431,75 @@ def test_cli_layers_sets_the_residual_transformers_depth(data_dir, base_model_di
     assert cli_main(cli_train(data_dir, model, "--steps", "1", "--layers", "0", stage="transformer")) == 2
     assert "--layers must be at least 1" in capsys.readouterr().err
     assert not (other / "control").exists()
+
+
+# ------------------------------------------------------------------------------------------ the decoder stage
+
+
+def test_ground_contacts_and_the_slip_loss_measure_grounded_feet_only():
+    from maskcontrol.training.losses import contact_slip_loss, ground_contacts
+
+    frames = 6
+    joints = torch.zeros(2, frames, sk.NUM_JOINTS, 3)
+    joints[..., 1] = 0.5  # everything in the air ...
+    joints[0, :, sk.LEFT_FOOT, 1] = 0.01  # ... but sample 0's left toes, on the ground, sliding 1 cm a frame
+    joints[0, :, sk.LEFT_FOOT, 0] = 0.01 * torch.arange(frames)
+    joints[1, :, sk.RIGHT_FOOT, 0] = 0.5 * torch.arange(frames)  # sample 1's right toes swing in the air
+    contacts = ground_contacts(joints, torch.tensor([4, frames]), 0.05)  # (2, 5, 2)
+    assert contacts[0, :3, 0].all() and not contacts[0, 3:].any()  # only inside sample 0's 4 frames
+    assert not contacts[1].any()
+    slip = contact_slip_loss(joints, contacts)
+    assert slip.item() == pytest.approx(0.01 * sk.FPS)  # 0.2 m/s
+    assert contact_slip_loss(joints, torch.zeros_like(contacts)).item() == 0.0
+
+
+def test_the_decoder_stage_trains_only_the_decoder_and_resumes(data_dir, base_model_dir, tmp_path):
+    """`train decoder` fine-tunes the tokenizer's decoder in place: encoder and codebooks (hence every token
+    id) are unchanged bit for bit, the decoder is not; its state is the stage's own, and a run resumed from a
+    checkpoint ends where an uninterrupted one does."""
+    from maskcontrol.training.token_cache import fingerprint
+
+    extra = ["--generated", "8", "--warmup", "2", "--save-every", "3"]
+    run, ref = (
+        model_folder(base_model_dir, tmp_path / "run", "control"),
+        model_folder(base_model_dir, tmp_path / "ref", "control"),
+    )
+    before = load_component(MotionTokenizer, run / "tokenizer")
+    assert cli_main(cli_train(data_dir, run, "--steps", "3", *extra, stage="decoder")) == 0
+    assert cli_main(cli_train(data_dir, run, "--steps", "6", *extra, "--resume", stage="decoder")) == 0
+    assert cli_main(cli_train(data_dir, ref, "--steps", "6", *extra, stage="decoder")) == 0
+    after = load_component(MotionTokenizer, run / "tokenizer")
+    old, new = before.state_dict(), after.state_dict()
+    frozen = [k for k in old if not k.startswith("decoder.")]
+    assert frozen and all(torch.equal(old[k], new[k]) for k in frozen)
+    assert any(not torch.equal(old[k], new[k]) for k in old if k.startswith("decoder."))
+    records = [MotionRecord("a", np.zeros((40, 263), np.float32), [])]
+    normalizer = load_model_normalizer(run)
+    assert fingerprint(before, normalizer, records) == fingerprint(after, normalizer, records)
+    state = run / "training_state"
+    assert torch.load(state / "decoder.pt", weights_only=True)["step"] == 6
+    assert not (state / "tokenizer.pt").exists()  # the tokenizer stage's state is its own
+    assert (state / "generated_train_8_0.pt").is_file()  # sampled once, beside the state
+    reference = safetensors.torch.load_file(str(state / "decoder_reference.safetensors"))
+    assert all(torch.equal(reference[k], old["decoder." + k]) for k in reference)  # the original decoder
+    assert_same_state(
+        safetensors.torch.load_file(ref / "tokenizer" / "model.safetensors"),
+        safetensors.torch.load_file(run / "tokenizer" / "model.safetensors"),
+    )
+
+
+def test_the_decoder_stage_validates_skating_and_distance(data_dir, base_model_dir, tmp_path):
+    from maskcontrol.training.decoder_stage import DecoderStage
+
+    folder = model_folder(base_model_dir, tmp_path / "m", "control")
+    stage = DecoderStage(data_dir, folder, generated=4)
+    metrics = stage.validate()
+    assert set(metrics) == {"val_foot_skating", "val_distance_to_original_cm"}
+    assert 0 <= metrics["val_foot_skating"] <= 1
+    assert metrics["val_distance_to_original_cm"] == 0.0  # untrained: the original decoder itself
+    batch = torch.utils.data.default_collate([stage.dataset[i] for i in range(2)])
+    loss, logged = stage.training_step(stage.module, batch, torch.Generator())
+    assert torch.isfinite(loss) and {"slip", "reference", "recon"} == set(logged)
+    assert logged["reference"] == 0.0
+    with pytest.raises(InputError, match="no tokenizer"):
+        DecoderStage(data_dir, tmp_path)

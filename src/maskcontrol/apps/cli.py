@@ -101,6 +101,7 @@ def cmd_train(args: argparse.Namespace) -> None:
             motion_weight=args.motion_weight,
             loss_on=args.loss_on,
             num_layers=args.layers,
+            generated=args.generated,
         )
     if args.init_from:
         if args.resume:
@@ -120,13 +121,16 @@ def cmd_train(args: argparse.Namespace) -> None:
     }
     defaults.update({k: v for k, v in overrides.items() if v is not None})
     config = TrainConfig(seed=args.seed, **defaults)
+    if args.stage == "decoder" and env.world_size > 1:
+        raise InputError("the decoder stage runs in one process (start it without torchrun)")
     metrics = fit(
         task,
         config,
-        Path(args.model) / args.stage,
+        Path(args.model) / ("tokenizer" if args.stage == "decoder" else args.stage),
         resume=args.resume,
         distributed=env,
         progress=not args.quiet,
+        stage=args.stage,
     )
     if env.is_main:
         _out("final validation: " + " ".join(f"{k}={v:.4g}" for k, v in metrics.items()))
@@ -385,9 +389,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=cmd_demo)
 
     p = commands.add_parser(
-        "train", help="train one stage: tokenizer, transformer, residual, control, evaluator"
+        "train", help="train one stage: tokenizer, transformer, residual, control, evaluator, decoder"
     )
-    p.add_argument("stage", choices=["tokenizer", "transformer", "residual", "control", "evaluator"])
+    p.add_argument(
+        "stage",
+        choices=["tokenizer", "transformer", "residual", "control", "evaluator", "decoder"],
+        help="decoder: fine-tune the tokenizer's decoder in place to plant the feet of generated motion",
+    )
     p.add_argument("--data", required=True, help="a dataset folder in the HumanML3D layout")
     p.add_argument("--model", required=True, help="the model folder (each stage adds its component)")
     p.add_argument("--preset", default="small", choices=["tiny", "small", "paper"], help="model size")
@@ -422,6 +430,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="masked",
         choices=["masked", "all"],
         help="transformer: CE on masked tokens (MoMask) or on all tokens (logits consistency)",
+    )
+    p.add_argument(
+        "--generated",
+        type=int,
+        default=1536,
+        help="decoder: token sequences sampled from the folder's transformers to train on",
     )
     p.set_defaults(handler=cmd_train)
 

@@ -16,6 +16,7 @@ FEATURE_DIM = 263
 ROOT_ROT_VEL = slice(0, 1)
 ROOT_LIN_VEL = slice(1, 3)
 ROOT_HEIGHT = slice(3, 4)
+ROOT = slice(ROOT_ROT_VEL.start, ROOT_HEIGHT.stop)  # 0:4, the root's three channels together
 RIC = slice(4, 4 + (sk.NUM_JOINTS - 1) * 3)  # 4:67
 ROT6D = slice(RIC.stop, RIC.stop + (sk.NUM_JOINTS - 1) * 6)  # 67:193
 LOCAL_VEL = slice(ROT6D.stop, ROT6D.stop + sk.NUM_JOINTS * 3)  # 193:259

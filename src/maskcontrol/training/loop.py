@@ -41,9 +41,10 @@ logger = logging.getLogger(__name__)
 DUMP_RANK_STATE_ENV = "MASKCONTROL_DUMP_RANK_STATE"  # folder for each rank's final state dict (debugging)
 
 
-def training_state_path(component_dir: Path) -> Path:
-    """Where the training state of a component folder lives: `<parent>/training_state/<name>.pt`."""
-    return component_dir.parent / "training_state" / f"{component_dir.name}.pt"
+def training_state_path(component_dir: Path, stage: str | None = None) -> Path:
+    """Where the training state of a component folder lives: `<parent>/training_state/<stage>.pt`, the
+    stage defaulting to the component's name (the decoder stage trains the tokenizer's folder)."""
+    return component_dir.parent / "training_state" / f"{stage or component_dir.name}.pt"
 
 
 @dataclass(frozen=True)
@@ -156,11 +157,13 @@ def fit(
     distributed: Distributed | None = None,
     on_log: Callable[[int, int, dict], None] | None = None,
     progress: bool = False,
+    stage: str | None = None,
 ) -> dict[str, float]:
     """Train `task` for `config.steps` steps, checkpointing into `out_dir` (a component folder).
 
     Returns the last validation metrics. With `resume=True`, continues from `out_dir`'s checkpoint.
     `on_log(step, total, metrics)` is called at every log step (rank 0); `progress` shows a bar of the steps.
+    `stage` names the training state when it is not the component's (`training_state_path`).
     """
     out_dir = Path(out_dir)
     env = distributed or init_distributed()
@@ -172,7 +175,7 @@ def fit(
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, config))
     step, epoch, batch_in_epoch = 0, 0, 0
     if resume:
-        state_path = training_state_path(out_dir)
+        state_path = training_state_path(out_dir, stage)
         if not state_path.is_file():
             raise InputError(f"nothing to resume: {state_path} not found")
         state = load_training_state(state_path, optimizer=optimizer, scheduler=scheduler, restore_rng=False)
@@ -247,7 +250,7 @@ def fit(
             if config.eval_every and step % config.eval_every == 0 and step < config.steps and env.is_main:
                 metrics = _validate(task, module)
             if step % config.save_every == 0 or step == config.steps:
-                _save(task, module, optimizer, scheduler, out_dir, step, epoch, batch_in_epoch, env)
+                _save(task, module, optimizer, scheduler, out_dir, step, epoch, batch_in_epoch, env, stage)
         else:
             epoch += 1
             batch_in_epoch = 0
@@ -278,10 +281,12 @@ def _validate(task: TrainingTask, module: nn.Module) -> dict[str, float]:
     return metrics
 
 
-def _save(task, module, optimizer, scheduler, out_dir, step, epoch, batch_in_epoch, env: Distributed) -> None:
+def _save(
+    task, module, optimizer, scheduler, out_dir, step, epoch, batch_in_epoch, env: Distributed, stage
+) -> None:
     if env.is_main:
         save_training_state(
-            training_state_path(out_dir),
+            training_state_path(out_dir, stage),
             optimizer=optimizer,
             scheduler=scheduler,
             step=step,

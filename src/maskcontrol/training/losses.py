@@ -6,6 +6,7 @@
   Logits Regularizer's logits consistency, loss_on="all").
 - Residual transformer: one residual layer q per sample, biased to low q (`q_schedule`), predicted in one pass
   from the sum of the embeddings of layers < q.
+- Decoder stage: `contact_slip_loss`, the horizontal speed of grounded feet (`ground_contacts`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from torch import Tensor, nn
 
 from maskcontrol.models.masking import cosine_schedule, mask_lowest_confidence
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.padding import valid_mask
 
 
@@ -151,3 +153,20 @@ def residual_transformer_loss(
     logits = (network or model)(codes, cond, lengths, q=q)  # (B, N, K)
     targets = codes[torch.arange(b, device=codes.device), :, q]  # (B, N)
     return masked_lm_loss(logits, targets, is_masked=valid, valid=valid, loss_on="all")
+
+
+def ground_contacts(joints: Tensor, lengths: Tensor, height: float) -> Tensor:
+    """(B, T-1, 2) bool: frame pairs inside each length where the foot joint (`sk.FEET`) of joints
+    (B, T, 22, 3) is below `height` metres at both frames (the foot-skating metric's contact)."""
+    low = joints[..., list(sk.FEET), 1] < height  # (B, T, 2)
+    pairs = valid_mask(lengths - 1, joints.shape[1] - 1)[..., None]  # (B, T-1, 1)
+    return low[:, 1:] & low[:, :-1] & pairs
+
+
+def contact_slip_loss(joints: Tensor, contacts: Tensor) -> Tensor:
+    """Mean horizontal speed (m/s) of the foot joints of joints (B, T, 22, 3) over the frame pairs of
+    `contacts` (B, T-1, 2); 0 without contacts."""
+    feet = joints[..., list(sk.FEET), :][..., [0, 2]]  # (B, T, 2, 2) horizontal positions
+    speed = (feet[:, 1:] - feet[:, :-1]).norm(dim=-1) * sk.FPS  # (B, T-1, 2)
+    weights = contacts.to(speed.dtype)
+    return (speed * weights).sum() / weights.sum().clamp_min(1.0)

@@ -1,4 +1,5 @@
-"""The training stages as `TrainingTask`s for `loop.fit`: tokenizer, transformer, residual, control.
+"""The training stages as `TrainingTask`s for `loop.fit`: tokenizer, transformer, residual, control (and
+the decoder stage of `training.decoder_stage`).
 
 Each stage adds its component to one model folder (the layout is `models.checkpoint`'s) and reads the
 components trained before it from the same folder. The losses are `training.losses`'.
@@ -333,6 +334,7 @@ STAGE_DEFAULTS: dict[str, dict] = {
     "residual": {"steps": 4000, "batch_size": 64, "lr": 2e-4, "warmup_steps": 500},
     "control": {"steps": 2000, "batch_size": 32, "lr": 2e-4, "warmup_steps": 200},
     "evaluator": {"steps": 4000, "batch_size": 32, "lr": 1e-4, "warmup_steps": 200},
+    "decoder": {"steps": 800, "batch_size": 16, "lr": 1e-4, "warmup_steps": 50},
 }
 
 
@@ -372,8 +374,11 @@ def build_stage(
     motion_weight: float = 0.5,
     loss_on: str = "masked",
     num_layers: int | None = None,
+    generated: int = 1536,
 ):
     """The TrainingTask of one stage, with the preset's architecture (or the one already in model_dir).
+
+    generated: the decoder stage's count of generated token sequences to train on.
 
     num_layers overrides the preset's encoder layers of the transformer or residual stage (e.g. a 2-layer
     residual transformer that fits the bundle); the other stages take their architecture from elsewhere.
@@ -411,4 +416,10 @@ def build_stage(
             logits_weight=logits_weight,
             motion_weight=motion_weight,
         )
+    if stage == "decoder":
+        from maskcontrol.training.decoder_stage import DecoderStage
+
+        if generated < 1:
+            raise InputError(f"--generated must be at least 1, got {generated}")
+        return DecoderStage(data_dir, model_dir, generated=generated)
     raise InputError(f"unknown stage {stage!r} (the evaluator's stage is maskcontrol.eval's)")

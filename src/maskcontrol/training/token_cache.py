@@ -30,9 +30,12 @@ ENCODE_BATCH = 64  # clips encoded per tokenizer call while building the cache
 
 
 def fingerprint(tokenizer: MotionTokenizer, normalizer: Normalizer, records: list[MotionRecord]) -> str:
-    """A short hash of the tokenizer's weights, the normaliser and the clips' names and lengths."""
+    """A short hash of the tokenizer's encoder and codebooks, the normaliser and the clips' names and lengths
+    (the ids do not depend on the decoder, which the decoder stage fine-tunes)."""
     digest = hashlib.sha256()
     for name, tensor in sorted(tokenizer.state_dict().items()):
+        if name.startswith("decoder."):
+            continue
         digest.update(name.encode())
         digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
     digest.update(np.asarray(normalizer.mean, dtype=np.float64).tobytes())
