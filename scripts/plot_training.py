@@ -1,5 +1,6 @@
 """Training curves of a `scripts/train_small.sh` log: one panel per stage, the training loss (and accuracy
-where the stage logs one) every logged step, and the validation metrics at each evaluation.
+where the stage logs one) every logged step, and the validation metrics at each evaluation (ratios such as
+accuracy, R-precision and foot skating on the right-hand axis).
 
 usage: python scripts/plot_training.py LOG OUT.png
 The log is what train_small.sh writes: "== STAGE (...)" headers, then the CLI's "step N/M key=value ..." and
@@ -46,7 +47,7 @@ def main(log: Path, out: Path) -> None:
         steps = [s for s, _ in data["train"]]
         axis.plot(steps, [v["loss"] for _, v in data["train"]], color="tab:blue", lw=1, label="train loss")
         for key, values in _validation_series(data["val"]).items():
-            if "acc" not in key and "r_precision" not in key:
+            if not _is_ratio(key):
                 axis.plot(*values, "o-", color="tab:orange", label=key)
         axis.set_title(name)
         axis.set_xlabel("step")
@@ -54,7 +55,7 @@ def main(log: Path, out: Path) -> None:
         accuracy = {"train acc": ([s for s, _ in data["train"]], [v.get("acc") for _, v in data["train"]])}
         accuracy = {k: v for k, v in accuracy.items() if None not in v[1]}
         accuracy.update(
-            {k: v for k, v in _validation_series(data["val"]).items() if "acc" in k or "r_precision" in k}
+            {k: v for k, v in _validation_series(data["val"]).items() if _is_ratio(k)}
         )
         if accuracy:
             twin = axis.twinx()
@@ -64,11 +65,16 @@ def main(log: Path, out: Path) -> None:
                 twin.plot(
                     *values, "o-" if key.startswith("val") else "-", color=colour, lw=1, ms=3, label=key
                 )
-            twin.set_ylabel("accuracy / R-precision")
+            twin.set_ylabel("accuracy / R-precision / foot skating")
             twin.legend(loc="lower right", fontsize=7)
         axis.legend(loc="upper right", fontsize=7)
     figure.tight_layout()
     figure.savefig(out, dpi=110)
+
+
+def _is_ratio(key: str) -> bool:
+    """Metrics between 0 and 1, drawn on the right-hand axis."""
+    return any(word in key for word in ("acc", "r_precision", "skating"))
 
 
 def _validation_series(points: list[tuple[int, dict]]) -> dict[str, tuple[list, list]]:
