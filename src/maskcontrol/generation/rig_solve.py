@@ -91,14 +91,15 @@ class RigSolveConfig(Config):
     planted_reference: bool = True
     # Gauss-Newton steps of the target polish after L-BFGS (`polish_targets`; 0 is the ablation). On the 8
     # motions per case above (45 evaluations): average error 0.018 / 0.101 / 0.418 / 0.051 cm without, 0.000 /
-    # 0.020 / 0.060 / 0.001 cm with 3 steps (largest 0.10 / 1.03 / 5.85 / 0.22 -> 0.00 / 0.39 / 2.82 / 0.01),
-    # foot skating 0.031 / 0.046 / 0.041 / 0.047, about 0.1 s per motion on one thread (session 10's captured
-    # inputs; `CASES=...,random_sparse SAMPLES=8 scripts/experiments/rig_solve_budget.py DATA
-    # polish_iterations=0 polish_iterations=3` measures it on the bundled model).
+    # 0.000 / 0.008 / 0.001 cm with 3 steps (largest 0.10 / 1.03 / 5.85 / 0.22 -> 0.00 / 0.00 / 1.31 / 0.01),
+    # foot skating 0.031 / 0.046 / 0.040 / 0.047, largest acceleration unchanged, about 0.1 s per motion on
+    # one thread (session 10's captured inputs; `CASES=...,random_sparse SAMPLES=8
+    # scripts/experiments/rig_solve_budget.py DATA polish_iterations=0 polish_iterations=3` measures it on the
+    # bundled model).
     polish_iterations: int = 3
-    # Frames on each side of a targeted frame that its polish correction is blended into (a cos^2
-    # fall-off); more is smoother but averages the corrections of neighbouring targets (4: six joints
-    # 0.109 cm, largest 3.52).
+    # Frames on each side of a targeted frame that its polish step is blended into (a cos^2 fall-off). When
+    # every frame in reach took the blend, targeted ones included, dense and six-joint targets converged to
+    # 0.020 and 0.060 cm only (the blend averages neighbouring corrections; 0.029 / 0.109 cm at radius 4).
     polish_radius: int = 2
 
     def __post_init__(self) -> None:
@@ -213,9 +214,10 @@ def polish_targets(
     pelvis, whose targets pull against planted feet). Each step here linearises, frame by frame, the targeted
     joints' positions and those of the contact joints in contact (`contacts` (B, T, 4), not targeted) in the
     lever-scaled variables, and takes the damped least-squares step (the smallest change of the skeleton)
-    that moves the targeted joints onto their targets while the contact joints stay where they are. Each
-    targeted frame's step is blended into the `radius` frames on either side (a cos^2 fall-off; a weighted
-    average where targeted frames overlap), so a sparse keyframe does not pop out of the motion. A frame's
+    that moves the targeted joints onto their targets while the contact joints stay where they are. A targeted
+    frame takes its own step, and each frame without a target within `radius` frames of targeted ones takes
+    the blend of their steps (a cos^2 fall-off; a weighted average where several reach it), so a sparse
+    keyframe does not pop out of the motion. A frame's
     step is at most `POLISH_MAX_STEP` long (unreachable targets are met as far as the rig goes).
     """
     batch, frames = variable.shape[:2]
@@ -262,7 +264,11 @@ def polish_targets(
             .unflatten(0, (batch, -1))
             .transpose(1, 2)
         )  # (B, T, 135)
-        variable = variable + blended / coverage.clamp_min(1.0)[..., None] * scales * valid
+        # A targeted frame takes its own step; the frames around it the blend of their targeted neighbours'.
+        spread = torch.where(
+            has_target[..., None] > 0, frame_step, blended / coverage.clamp_min(1.0)[..., None]
+        )
+        variable = variable + spread * scales * valid
     return variable
 
 

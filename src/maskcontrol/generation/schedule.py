@@ -94,11 +94,12 @@ SCHEDULES: dict[str, OptimizationSchedule] = {
     # start, on differenced residuals, at most 20 decoder passes (80x fewer than "paper"), each sample
     # stopping once every target is within 1 cm. The rig solve after it finishes the targets: 20 passes then
     # 45 rig-solve evaluations from the planted reference give the FID and control error of 30 then 60 in
-    # three quarters of the time (session 10, BENCHMARKS.md "What was tried"). With an objective, 30 passes:
-    # at 20 the 2 m square of HSI-3 was left by 12.5 % of the finished motions, at 30 by none (64 x 2).
+    # three quarters of the time (session 10, BENCHMARKS.md "What was tried"). With an objective, 40 passes:
+    # the 2 m square of HSI-3 was left by 6.2 % of the finished motions at 30 (round 5's decoder; 60 or 80
+    # rig-solve evaluations alike) and by none at 40 (64 x 2; round 4's decoder: 12.5 % at 20, none at 30).
     "fast": OptimizationSchedule(
         LogitsOptimization(),
-        LatentOptimization(20, "lbfgs", warm_start=True, differenced_residuals=True, objective_iterations=30),
+        LatentOptimization(20, "lbfgs", warm_start=True, differenced_residuals=True, objective_iterations=40),
         0.01,
     ),
     # "fast" with a 15x larger L-BFGS budget, for dense or many-joint control where 20 passes run out before

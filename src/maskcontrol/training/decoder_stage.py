@@ -1,13 +1,14 @@
 """The decoder stage: the tokenizer's decoder fine-tuned to plant the feet of generated motion.
 
-The tokenizer reconstructs real motion with planted feet (foot skating 0.012 on 128 test clips, the data
-0.000), but the token sequences the transformers generate decode to feet that slide (0.149): their root
-velocities and leg motions disagree. The encoder and the codebooks stay frozen, so every token id, token
-cache and transformer trained on them stays valid; only the decoder learns, on three terms:
+Round 4's tokenizer reconstructs real motion with planted feet (foot skating 0.012 on 128 test clips, the
+data 0.000), but the token sequences its transformers generate decode to feet that slide (0.149 on 256 test
+captions): their root velocities and leg motions disagree. The encoder and the codebooks stay frozen, so
+every token id, token cache and transformer trained on them stays valid; only the decoder learns, on three
+terms:
   - reconstruction of real 64-frame windows (the tokenizer's own loss, through the frozen encoder),
   - closeness to the frozen original decoder on generated token sequences (all channels, the root
-    channels `ROOT` `root_weight` times more: without it the decoder plants the feet by slowing the
-    whole body down, 64 cm from the original trajectory on average),
+    channels `ROOT` `root_weight` times more: without it a prototype planted the feet by slowing the whole
+    body down, its joints 71 cm from the original's on average after 600 steps, at FID 5.2 against 2.8),
   - the horizontal speed of each foot joint between frames where the original decoder has it on the
     ground (`training.losses.contact_slip_loss`): the contacts come from the frozen original, so lifting
     a foot off the ground does not lower the loss.
