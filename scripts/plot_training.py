@@ -54,9 +54,7 @@ def main(log: Path, out: Path) -> None:
         axis.set_ylabel("loss")
         accuracy = {"train acc": ([s for s, _ in data["train"]], [v.get("acc") for _, v in data["train"]])}
         accuracy = {k: v for k, v in accuracy.items() if None not in v[1]}
-        accuracy.update(
-            {k: v for k, v in _validation_series(data["val"]).items() if _is_ratio(k)}
-        )
+        accuracy.update({k: v for k, v in _validation_series(data["val"]).items() if _is_ratio(k)})
         if accuracy:
             twin = axis.twinx()
             for (key, values), colour in zip(

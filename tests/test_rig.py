@@ -284,6 +284,23 @@ def test_the_target_polish_meets_sparse_targets_holds_contacts_and_leaves_far_fr
     assert bones.std(0).max() < 1e-5  # still the rigid rig
 
 
+def test_the_target_polish_meets_dense_targets_with_frame_to_frame_noise(real_joints):
+    """Targets at every frame, each off by its own random centimetre: a targeted frame takes its own step, so
+    neighbouring corrections do not average each other out."""
+    rig = canonical_rig()
+    frames = 30
+    variable = _rig_variable(rig, real_joints[:frames])
+    targets = _posed(rig, variable).clone()
+    noise = torch.randn(frames, 3, generator=torch.Generator().manual_seed(0), dtype=targets.dtype)
+    targets[0, :, sk.PELVIS] += 0.01 * noise
+    mask = torch.zeros(1, frames, 22, dtype=torch.bool)
+    mask[0, :, sk.PELVIS] = True
+    control = ControlTensors(targets, mask, torch.ones(1, frames, 22))
+    contacts = torch.zeros(1, frames, 4, dtype=torch.bool)
+    after = _posed(rig, polish_targets(rig, variable, control, contacts, torch.tensor([frames])))
+    assert (after - targets).norm(dim=-1)[mask].max() < 1e-4
+
+
 def test_the_target_polish_takes_a_bounded_step_toward_an_unreachable_target(real_joints):
     rig = canonical_rig()
     frames = 12
