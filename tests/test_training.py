@@ -503,3 +503,12 @@ def test_the_decoder_stage_validates_skating_and_distance(data_dir, base_model_d
     assert logged["reference"] == 0.0
     with pytest.raises(InputError, match="no tokenizer"):
         DecoderStage(data_dir, tmp_path)
+
+
+def test_bad_decoder_stage_arguments_are_one_line_errors(data_dir, tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert cli_main(cli_train(data_dir, empty, "--generated", "0", stage="decoder")) == 2
+    assert "--generated must be at least 1" in capsys.readouterr().err
+    assert cli_main(cli_train(data_dir, empty, stage="decoder")) == 2
+    assert "train the tokenizer first" in capsys.readouterr().err

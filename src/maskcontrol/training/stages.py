@@ -385,6 +385,8 @@ def build_stage(
     """
     data_dir, model_dir = Path(data_dir), Path(model_dir)
     check_num_layers(stage, num_layers)
+    if stage == "decoder" and generated < 1:
+        raise InputError(f"--generated must be at least 1, got {generated}")
     text_dim = load_text_encoder(text_encoder).dim if stage == "tokenizer" else None
     if stage == "tokenizer":
         config = preset(preset_name, cond_dim=text_dim)
@@ -419,7 +421,5 @@ def build_stage(
     if stage == "decoder":
         from maskcontrol.training.decoder_stage import DecoderStage
 
-        if generated < 1:
-            raise InputError(f"--generated must be at least 1, got {generated}")
         return DecoderStage(data_dir, model_dir, generated=generated)
     raise InputError(f"unknown stage {stage!r} (the evaluator's stage is maskcontrol.eval's)")
