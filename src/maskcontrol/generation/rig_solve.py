@@ -89,13 +89,12 @@ class RigSolveConfig(Config):
     # the sliding one; False is the ablation (one of the six joints at 1-5 frames, 16 motions, 60 evaluations:
     # foot skating 0.082 -> 0.038, average error 0.081 -> 0.063 cm).
     planted_reference: bool = True
-    # Gauss-Newton steps of the target polish after L-BFGS (`polish_targets`; 0 is the ablation). On the 8
-    # motions per case above (45 evaluations): average error 0.018 / 0.101 / 0.418 / 0.051 cm without, 0.000 /
-    # 0.000 / 0.008 / 0.001 cm with 3 steps (largest 0.10 / 1.03 / 5.85 / 0.22 -> 0.00 / 0.00 / 1.31 / 0.01),
-    # foot skating 0.031 / 0.046 / 0.040 / 0.047, largest acceleration unchanged, about 0.1 s per motion on
-    # one thread (session 10's captured inputs; `CASES=...,random_sparse SAMPLES=8
-    # scripts/experiments/rig_solve_budget.py DATA polish_iterations=0 polish_iterations=3` measures it on the
-    # bundled model).
+    # Gauss-Newton steps of the target polish after L-BFGS (`polish_targets`; 0 is the ablation). On round 5's
+    # bundle, 8 motions per case as above (`CASES=sparse_pelvis,dense_pelvis,multi_joint,random_sparse
+    # SAMPLES=8 scripts/experiments/rig_solve_budget.py DATA polish_iterations=0 polish_iterations=3`): average
+    # error 0.022 / 0.110 / 0.372 / 0.071 cm without, 0.000 / 0.000 / 0.010 / 0.001 cm with 3 steps (largest
+    # 0.14 / 1.25 / 4.01 / 0.42 -> 0.00 / 0.00 / 2.50 / 0.01), foot skating 0.021 / 0.033 / 0.028 / 0.054
+    # without, 0.021 / 0.033 / 0.030 / 0.054 with; the whole solve 0.28 -> 0.35 s per motion (beside CI).
     polish_iterations: int = 3
     # Frames on each side of a targeted frame that its polish step is blended into (a cos^2 fall-off). When
     # every frame in reach took the blend, targeted ones included, dense and six-joint targets converged to
