@@ -91,10 +91,10 @@ class RigSolveConfig(Config):
     planted_reference: bool = True
     # Gauss-Newton steps of the target polish after L-BFGS (`polish_targets`; 0 is the ablation). On round 5's
     # bundle, 8 motions per case as above (`CASES=sparse_pelvis,dense_pelvis,multi_joint,random_sparse
-    # SAMPLES=8 scripts/experiments/rig_solve_budget.py DATA polish_iterations=0 polish_iterations=3`): average
-    # error 0.022 / 0.110 / 0.372 / 0.071 cm without, 0.000 / 0.000 / 0.010 / 0.001 cm with 3 steps (largest
-    # 0.14 / 1.25 / 4.01 / 0.42 -> 0.00 / 0.00 / 2.50 / 0.01), foot skating 0.021 / 0.033 / 0.028 / 0.054
-    # without, 0.021 / 0.033 / 0.030 / 0.054 with; the whole solve 0.28 -> 0.35 s per motion (beside CI).
+    # SAMPLES=8 scripts/experiments/rig_solve_budget.py DATA polish_iterations=0 polish_iterations=3`):
+    # average error 0.022 / 0.110 / 0.372 / 0.071 cm without, 0.000 / 0.000 / 0.010 / 0.001 cm with 3 steps
+    # (largest 0.14 / 1.25 / 4.01 / 0.42 -> 0.00 / 0.00 / 2.50 / 0.01), foot skating 0.021 / 0.033 / 0.028 /
+    # 0.054 without, 0.021 / 0.033 / 0.030 / 0.054 with; the whole solve 0.28 -> 0.35 s per motion.
     polish_iterations: int = 3
     # Frames on each side of a targeted frame that its polish step is blended into (a cos^2 fall-off). When
     # every frame in reach took the blend, targeted ones included, dense and six-joint targets converged to

@@ -34,6 +34,8 @@ from torch.utils.data import Dataset
 from maskcontrol.data.dataset import MotionWindowDataset, TextMotionDataset
 from maskcontrol.errors import InputError
 from maskcontrol.files import atomic_output
+from maskcontrol.generation.generate import generate_motion
+from maskcontrol.generation.pipeline import MaskControlPipeline
 from maskcontrol.models.checkpoint import NORMALIZER_FILE, load_component, load_model_normalizer
 from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.motion import skeleton as sk
@@ -60,9 +62,6 @@ def generated_codes(model_dir: Path, data_dir: Path, split: str, count: int, see
         cached = torch.load(path)
         if cached.get("key") == key:
             return cached
-    from maskcontrol.generation.generate import generate_motion
-    from maskcontrol.generation.pipeline import MaskControlPipeline
-
     pipeline = MaskControlPipeline.from_pretrained(model_dir)
     dataset = TextMotionDataset(data_dir, split, normalizer=pipeline.normalizer)
     if len(dataset) < 1:

@@ -33,6 +33,7 @@ from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import Normalizer, features_to_joints
+from maskcontrol.training.decoder_stage import DecoderStage
 from maskcontrol.training.losses import (
     masked_lm_loss,
     masked_transformer_loss,
@@ -419,7 +420,5 @@ def build_stage(
             motion_weight=motion_weight,
         )
     if stage == "decoder":
-        from maskcontrol.training.decoder_stage import DecoderStage
-
         return DecoderStage(data_dir, model_dir, generated=generated)
     raise InputError(f"unknown stage {stage!r} (the evaluator's stage is maskcontrol.eval's)")
