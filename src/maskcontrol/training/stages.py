@@ -335,7 +335,7 @@ STAGE_DEFAULTS: dict[str, dict] = {
     "residual": {"steps": 4000, "batch_size": 64, "lr": 2e-4, "warmup_steps": 500},
     "control": {"steps": 2000, "batch_size": 32, "lr": 2e-4, "warmup_steps": 200},
     "evaluator": {"steps": 4000, "batch_size": 32, "lr": 1e-4, "warmup_steps": 200},
-    "decoder": {"steps": 800, "batch_size": 16, "lr": 1e-4, "warmup_steps": 50},
+    "decoder": {"steps": 1200, "batch_size": 16, "lr": 1e-4, "warmup_steps": 50},  # round 5
 }
 
 
