@@ -437,7 +437,8 @@ def test_cli_layers_sets_the_residual_transformers_depth(data_dir, base_model_di
 
 
 def test_ground_contacts_and_the_slip_loss_measure_grounded_feet_only():
-    from maskcontrol.training.losses import contact_slip_loss, ground_contacts
+    from maskcontrol.motion.quality import foot_contact_pairs
+    from maskcontrol.training.losses import contact_slip_loss
 
     frames = 6
     joints = torch.zeros(2, frames, sk.NUM_JOINTS, 3)
@@ -445,7 +446,7 @@ def test_ground_contacts_and_the_slip_loss_measure_grounded_feet_only():
     joints[0, :, sk.LEFT_FOOT, 1] = 0.01  # ... but sample 0's left toes, on the ground, sliding 1 cm a frame
     joints[0, :, sk.LEFT_FOOT, 0] = 0.01 * torch.arange(frames)
     joints[1, :, sk.RIGHT_FOOT, 0] = 0.5 * torch.arange(frames)  # sample 1's right toes swing in the air
-    contacts = ground_contacts(joints, torch.tensor([4, frames]), 0.05)  # (2, 5, 2)
+    contacts = torch.from_numpy(foot_contact_pairs(joints, [4, frames], height=0.05))  # (2, 5, 2)
     assert contacts[0, :3, 0].all() and not contacts[0, 3:].any()  # only inside sample 0's 4 frames
     assert not contacts[1].any()
     slip = contact_slip_loss(joints, contacts)

@@ -126,7 +126,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     metrics = fit(
         task,
         config,
-        Path(args.model) / ("tokenizer" if args.stage == "decoder" else args.stage),
+        Path(args.model) / getattr(task, "component", args.stage),
         resume=args.resume,
         distributed=env,
         progress=not args.quiet,

@@ -216,8 +216,8 @@ def polish_targets(
     that moves the targeted joints onto their targets while the contact joints stay where they are. A targeted
     frame takes its own step, and each frame without a target within `radius` frames of targeted ones takes
     the blend of their steps (a cos^2 fall-off; a weighted average where several reach it), so a sparse
-    keyframe does not pop out of the motion. A frame's
-    step is at most `POLISH_MAX_STEP` long (unreachable targets are met as far as the rig goes).
+    keyframe does not pop out of the motion. A frame's step is at most `POLISH_MAX_STEP` long (unreachable
+    targets are met as far as the rig goes).
     """
     batch, frames = variable.shape[:2]
     offsets = torch.as_tensor(rig.offsets, dtype=variable.dtype)
@@ -235,11 +235,13 @@ def polish_targets(
     rows = 3 * len(joints)
     active = (targeted | held).repeat_interleave(3, dim=-1).to(variable.dtype)  # (B, T, R)
     wanted = targeted.repeat_interleave(3, dim=-1).to(variable.dtype)  # (B, T, R): rows with a residual
-    has_target = targeted.any(-1).to(variable.dtype)  # (B, T)
+    has_target = targeted.any(-1)  # (B, T)
     targets = control.targets[:, :frames, joints].flatten(2)  # (B, T, R)
     offsets_in_time = torch.arange(-radius, radius + 1, dtype=variable.dtype)
     kernel = (torch.cos(0.5 * torch.pi * offsets_in_time / (radius + 1)) ** 2)[None, None]  # (1, 1, K)
-    coverage = torch.nn.functional.conv1d(has_target[:, None], kernel, padding=radius)[:, 0]  # (B, T)
+    coverage = torch.nn.functional.conv1d(has_target[:, None].to(variable.dtype), kernel, padding=radius)[
+        :, 0
+    ]
     valid = valid_mask(lengths, frames).to(variable.dtype)[..., None]  # (B, T, 1)
     basis = torch.eye(rows, dtype=variable.dtype).unflatten(1, (len(joints), 3))  # (R, J, 3)
     basis = basis[:, None, None].expand(rows, batch, frames, len(joints), 3)
@@ -255,7 +257,7 @@ def polish_targets(
         frame_step = (jacobian.transpose(-1, -2) @ torch.linalg.solve(normal, residual[..., None]))[..., 0]
         length = frame_step.norm(dim=-1, keepdim=True)  # (B, T, 1)
         frame_step = frame_step * (POLISH_MAX_STEP / length.clamp_min(POLISH_MAX_STEP))
-        frame_step = frame_step * has_target[..., None]  # (B, T, 135)
+        frame_step = frame_step * has_target[..., None]  # (B, T, 135), zero at untargeted frames
         blended = (
             torch.nn.functional.conv1d(
                 frame_step.transpose(1, 2).flatten(0, 1)[:, None], kernel, padding=radius
@@ -264,9 +266,7 @@ def polish_targets(
             .transpose(1, 2)
         )  # (B, T, 135)
         # A targeted frame takes its own step; the frames around it the blend of their targeted neighbours'.
-        spread = torch.where(
-            has_target[..., None] > 0, frame_step, blended / coverage.clamp_min(1.0)[..., None]
-        )
+        spread = torch.where(has_target[..., None], frame_step, blended / coverage.clamp_min(1.0)[..., None])
         variable = variable + spread * scales * valid
     return variable
 

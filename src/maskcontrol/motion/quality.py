@@ -95,10 +95,22 @@ def foot_skating_ratios(
     vel = np.linalg.norm(feet[:, 1:, :, [0, 2]] - feet[:, :-1, :, [0, 2]], axis=-1) * fps  # (B, T-1, 2)
     vel = np.where(valid[..., None], vel, 0.0)  # zeros past the length == the trimmed filter's zero padding
     vel_avg = moving_average_zero_padded(vel, window, axis=1)
-    low = feet[..., 1] < height  # (B, T, 2)
-    contact = low[:, :-1] & low[:, 1:] & valid[..., None]  # (B, T-1, 2)
+    contact = foot_contact_pairs(x, n, height=height)  # (B, T-1, 2)
     skating = (contact & (vel > speed) & (vel_avg > speed)).any(-1)  # (B, T-1)
     return skating.sum(-1) / (n - 1)
+
+
+def foot_contact_pairs(
+    joints: ArrayLike, lengths: ArrayLike | list | None = None, *, height: float = SKATING_HEIGHT
+) -> np.ndarray:
+    """(B, T-1, 2) bool: the frame pairs inside each length where the foot joint (sk.FEET order) of joints
+    (B, T, 22, 3) is below `height` metres at both frames: the foot-skating metric's contact."""
+    x = as_joints(joints, "joints")
+    b, t = x.shape[:2]
+    n = as_lengths(lengths, b, t)
+    valid = np.arange(t - 1)[None, :] < (n - 1)[:, None]  # (B, T-1)
+    low = x[:, :, list(sk.FEET), 1] < height  # (B, T, 2)
+    return low[:, :-1] & low[:, 1:] & valid[..., None]
 
 
 def foot_skating_ratio(joints: ArrayLike, lengths: ArrayLike | list | None = None, **options) -> float:

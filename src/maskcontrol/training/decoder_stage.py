@@ -41,8 +41,8 @@ from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.feature_layout import ROOT
 from maskcontrol.motion.features import features_to_joints
-from maskcontrol.motion.quality import SKATING_HEIGHT, foot_skating_ratios
-from maskcontrol.training.losses import contact_slip_loss, ground_contacts
+from maskcontrol.motion.quality import foot_contact_pairs, foot_skating_ratios
+from maskcontrol.training.losses import contact_slip_loss
 
 logger = logging.getLogger(__name__)
 
@@ -122,8 +122,9 @@ class _CodesAndWindows(Dataset):
 
 class DecoderStage:
     """Fine-tunes `model_dir/tokenizer`'s decoder in place (see the module docstring); validation: foot
-    skating of generated validation sequences, their distance to the original decoder's joints, and the
-    tokenizer's reconstruction MPJPE."""
+    skating of generated validation sequences and their distance to the original decoder's joints."""
+
+    component = "tokenizer"  # the model folder's component this stage writes (not a folder of its own)
 
     def __init__(
         self,
@@ -162,6 +163,7 @@ class DecoderStage:
         self.dataset = _CodesAndWindows(
             generated_codes(model_dir, data_dir, "train", generated, seed), windows
         )
+        self._validation: list[tuple[Tensor, Tensor, Tensor]] | None = None
         self.val_codes = generated_codes(
             model_dir, data_dir, "val", min(VALIDATION_CODES, generated), seed + 1
         )
@@ -185,26 +187,36 @@ class DecoderStage:
         decoded = self._decode(self.module.decoder, codes)  # (B, T, 263)
         with torch.no_grad():
             original = self._decode(self.reference, codes)
-            contacts = ground_contacts(self._joints(original, lengths), lengths, SKATING_HEIGHT)
+            contacts = torch.from_numpy(foot_contact_pairs(self._joints(original, lengths), lengths))
             real_codes = self.module.encode(batch["window"])
         valid = torch.arange(frames)[None] < lengths[:, None]  # (B, T)
-        closeness = F.smooth_l1_loss(decoded[valid], original[valid])
+        decoded_frames, original_frames = decoded[valid], original[valid]  # (frames in the lengths, 263)
+        closeness = F.smooth_l1_loss(decoded_frames, original_frames)
         closeness = closeness + root_weight * F.smooth_l1_loss(
-            decoded[valid][:, ROOT], original[valid][:, ROOT]
+            decoded_frames[:, ROOT], original_frames[:, ROOT]
         )
         slip = contact_slip_loss(self._joints(decoded, lengths), contacts)
         reconstruction = self.module.reconstruction_loss(module.decode(real_codes), batch["window"])
         loss = reconstruction + reference_weight * closeness + slip_weight * slip
         return loss, {"slip": slip.item(), "reference": closeness.item(), "recon": reconstruction.item()}
 
+    def _validation_batches(self) -> list[tuple[Tensor, Tensor, Tensor]]:
+        """(codes, lengths, the original decoder's joints) per batch of validation sequences, decoded once."""
+        if self._validation is None:
+            self._validation = []
+            with torch.no_grad():
+                for start in range(0, len(self.val_codes["codes"]), 32):
+                    codes = self.val_codes["codes"][start : start + 32].long()
+                    lengths = self.val_codes["lengths"][start : start + 32]
+                    original = self._joints(self._decode(self.reference, codes), lengths)
+                    self._validation.append((codes, lengths, original))
+        return self._validation
+
     def validate(self) -> dict[str, float]:
         skating, distance = [], []
         with torch.no_grad():
-            for start in range(0, len(self.val_codes["codes"]), 32):
-                codes = self.val_codes["codes"][start : start + 32].long()
-                lengths = self.val_codes["lengths"][start : start + 32]
+            for codes, lengths, original in self._validation_batches():
                 joints = self._joints(self._decode(self.module.decoder, codes), lengths)
-                original = self._joints(self._decode(self.reference, codes), lengths)
                 skating.append(foot_skating_ratios(joints.numpy(), lengths.numpy()))
                 valid = torch.arange(joints.shape[1])[None] < lengths[:, None]
                 distance.append((joints - original).norm(dim=-1).mean(-1)[valid].numpy())

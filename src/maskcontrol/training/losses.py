@@ -6,7 +6,7 @@
   Logits Regularizer's logits consistency, loss_on="all").
 - Residual transformer: one residual layer q per sample, biased to low q (`q_schedule`), predicted in one pass
   from the sum of the embeddings of layers < q.
-- Decoder stage: `contact_slip_loss`, the horizontal speed of grounded feet (`ground_contacts`).
+- Decoder stage: `contact_slip_loss`, the horizontal speed of grounded feet (`quality.foot_contact_pairs`).
 """
 
 from __future__ import annotations
@@ -155,17 +155,9 @@ def residual_transformer_loss(
     return masked_lm_loss(logits, targets, is_masked=valid, valid=valid, loss_on="all")
 
 
-def ground_contacts(joints: Tensor, lengths: Tensor, height: float) -> Tensor:
-    """(B, T-1, 2) bool: frame pairs inside each length where the foot joint (`sk.FEET`) of joints
-    (B, T, 22, 3) is below `height` metres at both frames (the foot-skating metric's contact)."""
-    low = joints[..., list(sk.FEET), 1] < height  # (B, T, 2)
-    pairs = valid_mask(lengths - 1, joints.shape[1] - 1)[..., None]  # (B, T-1, 1)
-    return low[:, 1:] & low[:, :-1] & pairs
-
-
 def contact_slip_loss(joints: Tensor, contacts: Tensor) -> Tensor:
     """Mean horizontal speed (m/s) of the foot joints of joints (B, T, 22, 3) over the frame pairs of
-    `contacts` (B, T-1, 2); 0 without contacts."""
+    `contacts` (B, T-1, 2) (`motion.quality.foot_contact_pairs`); 0 without contacts."""
     feet = joints[..., list(sk.FEET), :][..., [0, 2]]  # (B, T, 2, 2) horizontal positions
     speed = (feet[:, 1:] - feet[:, :-1]).norm(dim=-1) * sk.FPS  # (B, T-1, 2)
     weights = contacts.to(speed.dtype)
