@@ -37,7 +37,7 @@ from maskcontrol.training.loop import (
     fit,
     training_state_path,
 )
-from maskcontrol.training.stages import TokenizerStage, TransformerStage
+from maskcontrol.training.stages import TokenizerStage, TransformerStage, motion_latent
 
 CPU = Distributed(device=torch.device("cpu"))
 # (start, end) frames of the real 199-frame clip: 8 training clips, 2 validation clips.
@@ -513,3 +513,28 @@ def test_bad_decoder_stage_arguments_are_one_line_errors(data_dir, tmp_path, cap
     assert "--generated must be at least 1" in capsys.readouterr().err
     assert cli_main(cli_train(data_dir, empty, stage="decoder")) == 2
     assert "train the tokenizer first" in capsys.readouterr().err
+
+
+def test_the_sampled_motion_latent_is_exact_codes_with_the_expectations_gradient():
+    """`motion_decode="sampled"`: every position's latent is one code vector (what generation decodes), drawn
+    from the logits (a confident position gives its top code), and its gradient is the DES expectation's."""
+    generator = torch.Generator().manual_seed(0)
+    codebook = torch.randn(16, 8)
+    logits = torch.randn(3, 5, 16)
+    logits[0, 0, 7] = 50.0  # certain: the draw must be code 7
+    weights = torch.randn(3, 5, 8)
+    grads = {}
+    for mode in ("expected", "sampled"):
+        leaf = logits.clone().requires_grad_(True)
+        latent = motion_latent(leaf, codebook, mode, generator=generator)  # (3, 5, 8)
+        (latent * weights).sum().backward()
+        grads[mode] = leaf.grad
+        if mode == "expected":
+            torch.testing.assert_close(latent, torch.softmax(logits, -1) @ codebook)
+        else:
+            distances = torch.cdist(latent.detach().reshape(-1, 8), codebook)  # (15, 16)
+            assert distances.min(-1).values.max() < 1e-5  # each position is one of the codes
+            torch.testing.assert_close(latent[0, 0].detach(), codebook[7])
+    torch.testing.assert_close(grads["sampled"], grads["expected"])
+    with pytest.raises(ValueError, match="motion_decode"):
+        motion_latent(logits, codebook, "argmax")

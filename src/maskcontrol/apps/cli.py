@@ -99,6 +99,7 @@ def cmd_train(args: argparse.Namespace) -> None:
             control_joints=parse_joint_list(args.joints),
             logits_weight=args.logits_weight,
             motion_weight=args.motion_weight,
+            motion_decode=args.motion_decode,
             loss_on=args.loss_on,
             num_layers=args.layers,
             generated=args.generated,
@@ -425,6 +426,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--joints", default="all", help="control: controllable joints (all, standard, or names)")
     p.add_argument("--logits-weight", type=float, default=0.5, help="control: logits-consistency weight")
     p.add_argument("--motion-weight", type=float, default=0.5, help="control: motion-consistency weight")
+    p.add_argument(
+        "--motion-decode",
+        default="expected",
+        choices=["expected", "sampled"],
+        help="control: the motion-consistency loss on the DES expectation (paper) or on a sampled token "
+        "sequence (straight-through)",
+    )
     p.add_argument(
         "--loss-on",
         default="masked",

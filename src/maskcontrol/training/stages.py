@@ -28,6 +28,7 @@ from maskcontrol.models.checkpoint import (
 )
 from maskcontrol.models.config import ResidualTransformerConfig, TokenizerConfig, TransformerConfig, preset
 from maskcontrol.models.control_branch import ControlBranch, ControlConfig, control_input
+from maskcontrol.models.gumbel import gumbel_noise
 from maskcontrol.models.text_encoders import CachedTextEncoder, load_text_encoder
 from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
@@ -246,9 +247,36 @@ class ResidualStage(_TokenModelStage):
 # ----------------------------------------------------------------------------------------------- control
 
 
+MOTION_DECODES = ("expected", "sampled")
+
+
+def motion_latent(
+    logits: Tensor, codebook: Tensor, motion_decode: str, *, generator: torch.Generator | None = None
+) -> Tensor:
+    """The latent (B, N, D) whose motion the consistency loss measures, from logits (B, N, K) over a (K, D)
+    codebook: the softmax expectation ("expected", DES) or one Gumbel-argmax draw per position ("sampled"),
+    exact code vectors in the forward pass with the expectation's gradient (straight-through)."""
+    probabilities = F.softmax(logits, dim=-1)  # (B, N, K)
+    if motion_decode == "sampled":
+        noise = gumbel_noise(logits.detach().cpu(), generator).to(logits.device)  # the CPU generator's draw
+        drawn = (logits.detach() + noise).argmax(-1)  # (B, N)
+        hard = F.one_hot(drawn, probabilities.shape[-1]).to(probabilities.dtype)
+        probabilities = hard + probabilities - probabilities.detach()  # hard forward, soft gradient
+    elif motion_decode != "expected":
+        raise ValueError(f"motion_decode must be one of {', '.join(MOTION_DECODES)}, got {motion_decode!r}")
+    return probabilities @ codebook
+
+
 class ControlStage(_TextStage):
     """The Logits Regularizer: logits consistency (CE on every real token) + motion consistency (masked L1
-    between the targets and the joints decoded through DES). Validation: both losses on the val split."""
+    between the targets and the decoded joints). Validation: both losses on the val split.
+
+    motion_decode: which motion the consistency loss measures. "expected" (the paper's DES): the softmax
+    expectation of the code embeddings, which a branch can move onto the targets by spreading probability over
+    codes whose *average* lands there while no sampled sequence does. "sampled": one Gumbel-argmax token
+    sequence per sample (what generation decodes), straight-through (its gradient is the expectation's), so
+    the loss is the error of the motion the branch actually produces.
+    """
 
     def __init__(
         self,
@@ -259,7 +287,11 @@ class ControlStage(_TextStage):
         mode: str = "mixed",
         logits_weight: float = 0.5,
         motion_weight: float = 0.5,
+        motion_decode: str = "expected",
     ):
+        if motion_decode not in MOTION_DECODES:
+            choices = ", ".join(MOTION_DECODES)
+            raise InputError(f"motion_decode must be one of {choices}, got {motion_decode!r}")
         super().__init__(data_dir, model_dir, with_joints=True)
         self.transformer = _frozen(load_component(MaskedTransformer, self.model_dir / "transformer"))
         if config.transformer != self.transformer.config:
@@ -269,6 +301,7 @@ class ControlStage(_TextStage):
         self.mode = mode
         self.logits_weight = logits_weight
         self.motion_weight = motion_weight
+        self.motion_decode = motion_decode
 
     def parameters(self):
         return self.module.parameters()
@@ -304,8 +337,9 @@ class ControlStage(_TextStage):
         offsets = module(self.transformer, inputs.input_ids, cond, tokens, signal)
         logits = self.transformer(inputs.input_ids, cond, tokens, layer_offsets=offsets)
         ce = masked_lm_loss(logits, inputs.targets, is_masked=inputs.valid, valid=inputs.valid, loss_on="all")
-        expected = (F.softmax(logits, dim=-1) @ codebook).masked_fill(pad[..., None], 0.0)
-        joints = self._decode(expected, lengths)
+        latent = motion_latent(logits, codebook, self.motion_decode, generator=generator)
+        latent = latent.masked_fill(pad[..., None], 0.0)  # (B, N, D)
+        joints = self._decode(latent, lengths)
         l1 = (joints - targets).abs()[mask].mean()
         return ce.loss, l1, ce.accuracy
 
@@ -373,6 +407,7 @@ def build_stage(
     control_joints: tuple[int, ...] = sk.ALL_JOINTS,
     logits_weight: float = 0.5,
     motion_weight: float = 0.5,
+    motion_decode: str = "expected",
     loss_on: str = "masked",
     num_layers: int | None = None,
     generated: int = 1536,
@@ -418,6 +453,7 @@ def build_stage(
             mode=control_mode,
             logits_weight=logits_weight,
             motion_weight=motion_weight,
+            motion_decode=motion_decode,
         )
     if stage == "decoder":
         return DecoderStage(data_dir, model_dir, generated=generated)
