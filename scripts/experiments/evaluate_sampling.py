@@ -2,9 +2,10 @@
 
 usage: python evaluate_sampling.py THREADS PROTOCOL SPLIT DATA_DIR LIMIT REPEATS MODEL VARIANT[,VARIANT...]
 
-A variant is `default` or `+`-joined `field=value` changes of `SamplingConfig` (`cond_scale=3+temperature=0.8`).
-MODEL is a model folder or `-` for the bundled one. Prints the MaskControl row(s) of each variant, finished and
-before the rig solve. Pick settings on the validation split; report them on the test split.
+A variant is `default` or `+`-joined `field=value` changes of `SamplingConfig`
+(`cond_scale=3+temperature=0.8`). MODEL is a model folder or `-` for the bundled one. Prints the MaskControl
+row(s) of each variant, finished and before the rig solve. Pick settings on the validation split; report
+them on the test split.
 """
 
 import ast
