@@ -4,6 +4,9 @@ import math
 import pytest
 import torch
 
+from maskcontrol.generation import generate as generation
+from maskcontrol.generation import unmasking
+from maskcontrol.generation.targets import ControlTensors
 from maskcontrol.generation.unmasking import (
     SamplingConfig,
     predict_residual_layers,
@@ -12,6 +15,7 @@ from maskcontrol.generation.unmasking import (
 )
 from maskcontrol.models.config import preset
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
+from maskcontrol.motion import skeleton as sk
 from maskcontrol.training.losses import (
     bert_corrupt,
     masked_lm_loss,
@@ -405,3 +409,33 @@ def test_residual_loss_reads_only_the_layers_below_the_predicted_one():
         changed[b, :, q[b] :] = (changed[b, :, q[b] :] + 1) % K  # the target layer and above
     with torch.no_grad():
         torch.testing.assert_close(res(changed, cond, lengths, q=q), res(codes, cond, lengths, q=q))
+
+
+def test_joint_control_samples_the_base_layer_at_the_control_guidance_scale(tiny_pipeline, monkeypatch):
+    """Text-to-motion guides the base layer at `cond_scale`, joint control at `control_cond_scale` (the text's
+    pull would override the control branch's); the residual layers keep their own scale either way."""
+    scales = []
+    guidance = unmasking.classifier_free_guidance
+    monkeypatch.setattr(
+        unmasking,
+        "classifier_free_guidance",
+        lambda model, ids, cond, lengths, scale, **kw: (
+            scales.append(scale) or guidance(model, ids, cond, lengths, scale, **kw)
+        ),
+    )
+    sampling = SamplingConfig(steps=2, cond_scale=4.0, control_cond_scale=1.5, residual_cond_scale=5.0)
+    cond = torch.zeros(1, tiny_pipeline.transformer.config.cond_dim)
+    lengths = torch.tensor([16])
+    generation.generate_motion(tiny_pipeline.models, cond, lengths, sampling=sampling, schedule="none")
+    text_only = list(scales)
+    scales.clear()
+    mask = torch.zeros(1, 16, 22, dtype=torch.bool)
+    mask[0, 5, sk.PELVIS] = True
+    control = ControlTensors(torch.zeros(1, 16, 22, 3), mask, mask.float())
+    generation.generate_motion(
+        tiny_pipeline.models, cond, lengths, control=control, sampling=sampling, schedule="none"
+    )
+    base_steps = sampling.steps
+    assert text_only[:base_steps] == [4.0, 4.0] and scales[:base_steps] == [1.5, 1.5]
+    assert set(text_only[base_steps:]) == set(scales[base_steps:]) == {5.0}  # the residual layers
+    assert sampling.under_joint_control() == dataclasses.replace(sampling, cond_scale=1.5)

@@ -1,14 +1,18 @@
 """Tab. 5's "w/o Logits Optimization" row (the control branch alone, no rig solve) beside "No Control", under
 inference variants of the branch: `current` (what generation does: the residual channel from the previous
 step's DES motion) or `holey` (from the step's input tokens, known ids decoded and [MASK] as the codebook
-mean: the regime the branch is trained in), each optionally at another sampling temperature (`current@0.3`).
+mean: the regime the branch is trained in) or `textcfg` (as `current`, but the unconditional pass of
+classifier-free guidance runs the base without the branch, so the guidance amplifies the control as well as
+the text),
+each optionally under other sampling settings (`current@temperature=0.3+cond_scale=1`).
 
 usage: python branch_alone_inference.py THREADS DATA_DIR LIMIT REPEATS MODEL VARIANT[,VARIANT...]
-(MODEL: a model folder or `-` for the bundled one)
+(MODEL: a model folder or `-` for the bundled one; SPLIT=val for the validation split)
 """
 
 import dataclasses
 import functools
+import os
 import sys
 import time
 
@@ -33,6 +37,16 @@ from maskcontrol.generation.unmasking import (
 )
 
 original = unmasking.unmask_base_layer
+original_guidance = unmasking.classifier_free_guidance
+
+
+def control_guidance(model, inputs, cond, lengths, cond_scale, **batched):
+    """u + s (c - u) with u the base alone on the null text and c the controlled model on the text."""
+    if "control" not in batched or cond_scale == 1:
+        return original_guidance(model, inputs, cond, lengths, cond_scale, **batched)
+    conditional = model(inputs, cond, lengths, **batched)
+    unconditional = model.base(inputs, torch.zeros_like(cond), lengths)
+    return unconditional + cond_scale * (conditional - unconditional)
 
 
 @torch.no_grad()
@@ -75,9 +89,13 @@ tab5 = protocols.PROTOCOLS["tab5"]
 rows = (protocols.Variant("No Control", control=False), protocols.Variant("Branch", schedule="none"))
 branch_only = dataclasses.replace(tab5, variants=rows)
 for variant in variants.split(","):
-    name, _, temp = variant.partition("@")
+    name, _, fields = variant.partition("@")
     generate.unmask_base_layer = holey_unmask if name == "holey" else original
-    changes = {"temperature": float(temp)} if temp else {}
+    unmasking.classifier_free_guidance = control_guidance if name == "textcfg" else original_guidance
+    changes = {}
+    for field in filter(None, fields.split("+")):
+        key, value = field.split("=")
+        changes[key] = float(value)
     generate.SamplingConfig = unmasking.SamplingConfig = functools.partial(SamplingConfig, **changes)
     start = time.perf_counter()
     result = run_evaluation(
@@ -88,6 +106,7 @@ for variant in variants.split(","):
         repeats=int(repeats),
         threads=int(threads),
         finish=False,
+        split=os.environ.get("SPLIT", "test"),
         progress=False,
     )
     print(f"{variant} ({time.perf_counter() - start:.0f} s)", flush=True)

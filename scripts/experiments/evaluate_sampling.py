@@ -21,6 +21,7 @@ if len(sys.argv) != 9:
     raise SystemExit(__doc__)
 threads, protocol, split, data, limit, repeats, model, variants = sys.argv[1:]
 default = unmasking.SamplingConfig
+ROW_STARTS = ("| MaskControl", "| No Control", "| w/o", "| Full model")
 for variant in variants.split(","):
     changes = {}
     if variant != "default":
@@ -42,7 +43,7 @@ for variant in variants.split(","):
         compare_finish=True,
         progress=False,
     )
-    rows = [line for line in result.to_markdown().splitlines() if line.startswith("| MaskControl")]
+    rows = [line for line in result.to_markdown().splitlines() if line.startswith(ROW_STARTS)]
     print(f"{protocol} {split} {variant} ({time.perf_counter() - start:.0f} s):", flush=True)
     for row in rows:
         print("   ", row, flush=True)

@@ -219,7 +219,10 @@ def generate_motion(
     )
     branch = models.control_branch if control is not None and use_control_branch else None
 
-    steps = (sampling or SamplingConfig()).steps
+    sampling = sampling or SamplingConfig()
+    if control is not None:
+        sampling = sampling.under_joint_control()
+    steps = sampling.steps
     bar = progress_bar(steps + 3, "generating", enabled=progress)  # + residual, latent, rig solve
 
     # 1. The base layer, through the control branch, with the per-step Logits Optimization.

@@ -11,6 +11,7 @@ Everything runs under no_grad in eval mode; every submodule's train/eval flag is
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -40,6 +41,9 @@ class SamplingConfig(Config):
 
     steps: int = 10  # unmasking steps of the base layer
     cond_scale: float = 4.0  # classifier-free guidance of the base layer
+    # ... of the base layer under joint control. Both guidance passes see the control, so the guidance scales
+    # the text's pull and not the control branch's: at 4 the text overrides the branch (EVALUATION.md Tab. 5).
+    control_cond_scale: float = 2.0
     residual_cond_scale: float = 5.0  # classifier-free guidance of the residual layers
     temperature: float = 1.0  # sampling temperature of the base layer (the confidence ignores it)
     topk_ratio: float = 0.9  # keep the top (1 - ratio) K codes when sampling
@@ -51,6 +55,10 @@ class SamplingConfig(Config):
             raise ValueError("temperature must be positive")
         if not 0.0 <= self.topk_ratio < 1.0:
             raise ValueError(f"topk_ratio must be in [0, 1) (0 keeps all codes), got {self.topk_ratio}")
+
+    def under_joint_control(self) -> SamplingConfig:
+        """These settings with the base layer's guidance at `control_cond_scale`."""
+        return dataclasses.replace(self, cond_scale=self.control_cond_scale)
 
 
 def top_k_filter(logits: Tensor, ratio: float) -> Tensor:
