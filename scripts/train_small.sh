@@ -7,6 +7,8 @@
 #   components the run does not train are copied from it.
 #   STAGES="transformer control" limits the stages (default: all six, in order). The decoder stage fine-tunes
 #   the tokenizer's decoder in place on the folder's own generated tokens (after the transformers it samples).
+#   TRANSFORMER_LR / TRANSFORMER_WARMUP (default 4e-4 / 100) set the masked transformer's; round 6 fine-tuned
+#   round 5's at 2e-4 / 50 (STAGES=transformer, multiplier 2.5: 1,500 steps).
 #   Every stage checkpoints atomically every 250 steps and resumes from its last checkpoint when run again, so
 #   the campaign survives being killed: run the same command again.
 set -euo pipefail
@@ -40,7 +42,7 @@ run() {  # stage steps batch [extra args]
     --steps "$n" --log-every 50 --save-every 250 $start "$@"
 }
 run tokenizer 500 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 0
-run transformer 600 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 1000
+run transformer 600 --batch-size 32 --lr "${TRANSFORMER_LR:-4e-4}" --warmup "${TRANSFORMER_WARMUP:-100}" --eval-every 1000
 run residual 400 --batch-size 32 --lr 4e-4 --warmup 100 --eval-every 1000 --layers 2
 run decoder 60 --batch-size 16 --lr 1e-4 --warmup 50 --eval-every 200
 run control 300 --batch-size 16 --lr 2e-4 --warmup 25 --eval-every 1000
