@@ -407,7 +407,7 @@ def test_token_cache_gives_the_tokens_of_the_crops(tiny_pipeline, real_features,
     assert (whole[0, 49:] == -1).all()
     for record, start, length in ((0, 13, 120), (1, 6, 80), (0, 2, 64)):
         ids, _ = cache.codes(torch.tensor([record]), torch.tensor([start]), torch.tensor([length]), 49)
-        inner = slice(3, length // 4 - 3)  # the receptive field of the edges
+        inner = slice(4, length // 4 - 4)  # beyond the receptive field of the edges (4 tokens)
         agree = (ids[0, inner] == encoded(record, start, length)[inner]).float().mean()
         assert agree > 0.9, (record, start, length, float(agree))
     changed = TokenCache.build(tokenizer, normalizer, records[:1], path=tmp_path / "cache.pt")
