@@ -12,13 +12,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.utils.data import default_collate
 
 from maskcontrol.data.control_masks import sample_training_mask
 from maskcontrol.data.dataset import MotionWindowDataset, TextMotionDataset, load_normalizer
 from maskcontrol.errors import InputError
+from maskcontrol.generation.logits_optimization import des_embedding
 from maskcontrol.models.checkpoint import (
     NORMALIZER_FILE,
     load_component,
@@ -256,15 +256,14 @@ def motion_latent(
     """The latent (B, N, D) whose motion the consistency loss measures, from logits (B, N, K) over a (K, D)
     codebook: the softmax expectation ("expected", DES) or one Gumbel-argmax draw per position ("sampled"),
     exact code vectors in the forward pass with the expectation's gradient (straight-through)."""
-    probabilities = F.softmax(logits, dim=-1)  # (B, N, K)
-    if motion_decode == "sampled":
-        noise = gumbel_noise(logits.detach().cpu(), generator).to(logits.device)  # the CPU generator's draw
-        drawn = (logits.detach() + noise).argmax(-1)  # (B, N)
-        hard = F.one_hot(drawn, probabilities.shape[-1]).to(probabilities.dtype)
-        probabilities = hard + probabilities - probabilities.detach()  # hard forward, soft gradient
-    elif motion_decode != "expected":
+    if motion_decode not in MOTION_DECODES:
         raise ValueError(f"motion_decode must be one of {', '.join(MOTION_DECODES)}, got {motion_decode!r}")
-    return probabilities @ codebook
+    expected = des_embedding(logits, codebook)  # (B, N, D)
+    if motion_decode == "expected":
+        return expected
+    noise = gumbel_noise(logits.detach().cpu(), generator).to(logits.device)  # the CPU generator's draw
+    drawn = codebook[(logits.detach() + noise).argmax(-1)]  # (B, N, D)
+    return drawn + expected - expected.detach()  # the drawn codes forward, DES's gradient backward
 
 
 class ControlStage(_TextStage):
