@@ -1,5 +1,7 @@
 """The MaskControl core: zero-initialised control branch, DES gradients, logits optimisation, generation."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -9,7 +11,12 @@ from maskcontrol.generation.generate import decode_latent
 from maskcontrol.generation.logits_optimization import des_embedding, optimize_latent, optimize_logits
 from maskcontrol.generation.schedule import LatentOptimization
 from maskcontrol.generation.targets import ControlTensors, joint_target_loss
-from maskcontrol.models.control_branch import ControlBranch, ControlConfig, control_input
+from maskcontrol.models.control_branch import (
+    ControlBranch,
+    ControlConfig,
+    control_input,
+    with_velocity_channels,
+)
 from maskcontrol.motion import skeleton as sk
 from maskcontrol.motion.features import features_to_joints
 
@@ -122,3 +129,51 @@ def test_controlled_generation_reaches_targets(tiny_pipeline, use_branch):
         return np.linalg.norm(out.joints[0, :, sk.PELVIS] - dense[:, sk.PELVIS], axis=-1).mean()
 
     assert error(guided) < 0.1 and error(guided) < 0.3 * error(free)
+
+
+def test_velocity_channels_are_the_controlled_targets_and_residuals_velocities():
+    """`velocities=True` appends, per joint, the forward differences (m/s) of the masked target and residual
+    where the next frame is controlled too, and that mask; the first 7 channels are unchanged."""
+    targets, mask = random_control(2, 10, seed=1)
+    mask[0, 2:5, sk.PELVIS] = True  # frames 2, 3, 4: two consecutive pairs
+    mask[0, 5, sk.PELVIS] = False
+    current = torch.randn_like(targets)
+    plain = control_input(targets, mask, current, sk.ALL_JOINTS)
+    signal = control_input(targets, mask, current, sk.ALL_JOINTS, velocities=True)
+    assert signal.shape == (2, 10, 22 * 14)
+    per_joint = signal.reshape(2, 10, 22, 14)
+    assert torch.equal(per_joint[..., :7].flatten(2), plain)
+    pelvis = per_joint[0, :, sk.PELVIS]
+    assert pelvis[2, 13] == 1 and pelvis[3, 13] == 1 and pelvis[4, 13] == 0  # frame 5 is not controlled
+    expected = (targets[0, 3, sk.PELVIS] - targets[0, 2, sk.PELVIS]) * sk.FPS
+    assert torch.allclose(pelvis[2, 7:10], expected)
+    residual = targets[0, :, sk.PELVIS] - current[0, :, sk.PELVIS]
+    assert torch.allclose(pelvis[3, 10:13], (residual[4] - residual[3]) * sk.FPS)
+    assert per_joint[..., 13].sum() == (mask[:, :-1] & mask[:, 1:]).sum()  # nowhere else
+    assert (per_joint[:, -1, :, 7:] == 0).all()  # the last frame has no next frame
+
+
+def test_a_branch_widened_to_velocity_channels_computes_what_it_did(tiny_pipeline):
+    """`with_velocity_channels`: the new inputs get zero weights, so the widened branch's encoding (and so its
+    logits) equals the original's on the same control, whatever the velocities are; a config round trip
+    keeps the flag, and an old config without it reads as no velocity channels."""
+    base = tiny_pipeline.transformer
+    branch = ControlBranch(ControlConfig(transformer=base.config), base=base).eval()
+    with torch.no_grad():  # a trained-looking branch: nothing zero any more
+        for parameter in branch.parameters():
+            parameter.add_(0.05 * torch.randn_like(parameter))
+    widened = with_velocity_channels(branch).eval()
+    assert widened.config.velocity_channels and not branch.config.velocity_channels
+    targets, mask = random_control(2, 48, seed=2)
+    mask[:, 10:30, sk.PELVIS] = True
+    current = torch.randn_like(targets)
+    with torch.no_grad():
+        before = branch.encode(control_input(targets, mask, current, sk.ALL_JOINTS))
+        after = widened.encode(control_input(targets, mask, current, sk.ALL_JOINTS, velocities=True))
+    assert before.abs().sum() > 0 and torch.allclose(before, after, atol=1e-6)
+    with pytest.raises(ValueError, match="already"):
+        with_velocity_channels(widened)
+    data = widened.config.to_dict()
+    assert ControlConfig.from_dict(data) == widened.config
+    del data["velocity_channels"]
+    assert ControlConfig.from_dict(data) == dataclasses.replace(widened.config, velocity_channels=False)

@@ -538,3 +538,27 @@ def test_the_sampled_motion_latent_is_exact_codes_with_the_expectations_gradient
     torch.testing.assert_close(grads["sampled"], grads["expected"])
     with pytest.raises(ValueError, match="motion_decode"):
         motion_latent(logits, codebook, "argmax")
+
+
+def test_control_init_from_a_branch_without_velocity_channels_widens_it(
+    data_dir, base_model_dir, tmp_path, capsys
+):
+    """`train control --velocity-channels --init-from` an older branch starts from that branch widened (the
+    same function), saves the flag in the component's config and, at a negligible learning rate, keeps those
+    weights; a learning rate of 0 is a one-line error before any data is read."""
+    from maskcontrol.models.control_branch import ControlBranch, with_velocity_channels
+
+    old = model_folder(base_model_dir, tmp_path / "old", "control")
+    assert cli_main(cli_train(data_dir, old, "--steps", "2", stage="control")) == 0
+    new = model_folder(base_model_dir, tmp_path / "new", "control")
+    capsys.readouterr()
+    assert cli_main(cli_train(data_dir, new, "--steps", "1", "--lr", "0", stage="control")) == 2
+    assert "lr must be positive" in capsys.readouterr().err and not (new / "control").exists()
+    extra = ["--velocity-channels", "--init-from", str(old / "control"), "--lr", "1e-12"]
+    assert cli_main(cli_train(data_dir, new, "--steps", "1", *extra, stage="control")) == 0
+    widened = with_velocity_channels(load_component(ControlBranch, old / "control")).state_dict()
+    trained = load_component(ControlBranch, new / "control")
+    assert trained.config.velocity_channels
+    state = trained.state_dict()
+    assert state.keys() == widened.keys()
+    assert all(torch.allclose(state[k], widened[k], atol=1e-8) for k in state)

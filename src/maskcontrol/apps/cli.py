@@ -83,6 +83,21 @@ def cmd_train(args: argparse.Namespace) -> None:
         parse_joint_list,
     )
 
+    defaults = dict(STAGE_DEFAULTS[args.stage])
+    overrides = {
+        "steps": args.steps,
+        "batch_size": args.batch_size,
+        "lr": args.lr,
+        "warmup_steps": args.warmup,
+        "eval_every": args.eval_every,
+        "save_every": args.save_every,
+        "log_every": args.log_every,
+    }
+    defaults.update({k: v for k, v in overrides.items() if v is not None})
+    try:  # checked before the stage loads its data (minutes)
+        config = TrainConfig(seed=args.seed, **defaults)
+    except ValueError as error:
+        raise InputError(str(error)) from None
     env = init_distributed(args.device)
     torch.manual_seed(args.seed)  # the initial weights (torch seeds each process at random otherwise)
     if args.stage == "evaluator":  # the evaluator is the evaluation layer's model, trained by the same loop
@@ -100,6 +115,7 @@ def cmd_train(args: argparse.Namespace) -> None:
             logits_weight=args.logits_weight,
             motion_weight=args.motion_weight,
             motion_decode=args.motion_decode,
+            control_velocity_channels=args.velocity_channels,
             loss_on=args.loss_on,
             num_layers=args.layers,
             generated=args.generated,
@@ -109,19 +125,8 @@ def cmd_train(args: argparse.Namespace) -> None:
             raise InputError("--init-from starts a new run; it cannot be combined with --resume")
         from maskcontrol.models.checkpoint import init_weights_from
 
-        init_weights_from(task.module, task.config, Path(args.init_from))
-    defaults = dict(STAGE_DEFAULTS[args.stage])
-    overrides = {
-        "steps": args.steps,
-        "batch_size": args.batch_size,
-        "lr": args.lr,
-        "warmup_steps": args.warmup,
-        "eval_every": args.eval_every,
-        "save_every": args.save_every,
-        "log_every": args.log_every,
-    }
-    defaults.update({k: v for k, v in overrides.items() if v is not None})
-    config = TrainConfig(seed=args.seed, **defaults)
+        adapt = getattr(task, "adapt_initial_weights", None)  # e.g. a control branch given more inputs
+        init_weights_from(task.module, task.config, Path(args.init_from), adapt=adapt)
     if args.stage == "decoder" and env.world_size > 1:
         raise InputError("the decoder stage runs in one process (start it without torchrun)")
     metrics = fit(
@@ -432,6 +437,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["expected", "sampled"],
         help="control: the motion-consistency loss on the DES expectation (paper) or on a sampled token "
         "sequence (straight-through)",
+    )
+    p.add_argument(
+        "--velocity-channels",
+        action="store_true",
+        help="control: the branch also reads the targets' and residuals' velocities (m/s); --init-from a "
+        "branch without them widens it (zero weights: the same function at the start)",
     )
     p.add_argument(
         "--loss-on",

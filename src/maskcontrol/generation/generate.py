@@ -158,7 +158,11 @@ class StepSteering:
 def control_encoding(branch: ControlBranch, control: ControlTensors, current: Tensor) -> Tensor:
     """The control branch's encoding (B, N, D) of the targets against the current motion's
     joints (B, T, 22, 3)."""
-    return branch.encode(control_input(control.targets, control.mask, current, branch.config.joints))
+    config = branch.config
+    signal = control_input(
+        control.targets, control.mask, current, config.joints, velocities=config.velocity_channels
+    )
+    return branch.encode(signal)
 
 
 def generate_motion(

@@ -24,6 +24,7 @@ import os
 import random
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -170,13 +171,22 @@ def load_component(cls: type[M], folder: str | os.PathLike, *, device: str | tor
     return module.to(device)
 
 
-def init_weights_from(module: nn.Module, config: Any, folder: str | os.PathLike) -> nn.Module:
+def init_weights_from(
+    module: nn.Module,
+    config: Any,
+    folder: str | os.PathLike,
+    *,
+    adapt: Callable[[nn.Module], nn.Module] | None = None,
+) -> nn.Module:
     """Load the weights of the component in `folder` into `module` (fine-tuning from an earlier model).
 
     The component must be of the same class and config (e.g. a bundled fp16 model: weights are cast to the
-    module's dtypes). Only the weights are taken; the optimizer starts fresh.
+    module's dtypes), after `adapt` (e.g. a control branch widened to more input channels) when given. Only
+    the weights are taken; the optimizer starts fresh.
     """
     source = load_component(type(module), folder)
+    if adapt is not None:
+        source = adapt(source)
     theirs, ours = source.config.to_dict(), config.to_dict()  # type: ignore[attr-defined]
     if theirs != ours:
         diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))

@@ -2,10 +2,12 @@
 
 A control encoder (1-D convs, 4x down to the token rate) reads, for every controllable joint, the target, the
 residual (target - the motion decoded from the current tokens) and an explicit mask channel, so a target at
-the origin is never confused with "no target". Its output enters the copied layers through a zero-initialised
-linear; each copied layer's output enters the frozen base layer of the same depth through another
-zero-initialised linear. At initialisation the controlled model's logits are therefore exactly the base
-model's.
+the origin is never confused with "no target"; with `velocity_channels`, also the targets' velocity and the
+residual's, in m/s, where two consecutive frames are controlled (and that mask), the quantities the motion
+tokens encode (root velocity) rather than their integral. Its output enters the copied layers through a
+zero-initialised linear; each copied layer's output enters the frozen base layer of the same depth through
+another zero-initialised linear. At initialisation the controlled model's logits are therefore exactly the
+base model's.
 
 Unlike the authors' code (which also feeds the control embedding to the frozen branch), the frozen branch sees
 only its own input, as in the paper's Fig. 2(c) and in ControlNet.
@@ -14,6 +16,7 @@ only its own input, as in the paper's Fig. 2(c) and in ControlNet.
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -26,6 +29,7 @@ from maskcontrol.models.transformer import MaskedTransformer
 from maskcontrol.motion import skeleton as sk
 
 CHANNELS_PER_JOINT = 7  # target xyz, residual xyz, mask
+VELOCITY_CHANNELS_PER_JOINT = 7  # target velocity xyz, residual velocity xyz, mask of consecutive frames
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,7 @@ class ControlConfig(Config):
     encoder_width: int = 256  # conv channels of the control encoder
     encoder_depth: int = 2  # dilated ResNet blocks per resolution level of the control encoder
     encoder_dropout: float = 0.1  # dropout inside the control encoder
+    velocity_channels: bool = False  # also the velocities of the targets and residuals (`control_input`)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "joints", tuple(int(j) for j in self.joints))
@@ -54,6 +59,10 @@ class ControlConfig(Config):
         data["joints"] = tuple(data.get("joints", sk.ALL_JOINTS))
         return cls(**data)
 
+    @property
+    def channels_per_joint(self) -> int:
+        return CHANNELS_PER_JOINT + (VELOCITY_CHANNELS_PER_JOINT if self.velocity_channels else 0)
+
 
 def _zero_linear(dim: int) -> nn.Linear:
     layer = nn.Linear(dim, dim)
@@ -62,17 +71,48 @@ def _zero_linear(dim: int) -> nn.Linear:
     return layer
 
 
-def control_input(targets: Tensor, mask: Tensor, current: Tensor, joints: Sequence[int]) -> Tensor:
-    """The control encoder's input (B, T, 7 J) for the controllable `joints`.
+def control_input(
+    targets: Tensor, mask: Tensor, current: Tensor, joints: Sequence[int], *, velocities: bool = False
+) -> Tensor:
+    """The control encoder's input (B, T, C J) for the controllable `joints` (C = 7, 14 with velocities).
 
     targets: (B, T, 22, 3) metres; mask: (B, T, 22) bool; current: (B, T, 22, 3) joints decoded from the
-    current tokens. Per joint: [target * m, (target - current) * m, m].
+    current tokens. Per joint: [target * m, (target - current) * m, m]; with `velocities`, then
+    [d target * v, d (target - current) * v, v] where d is the forward difference times the frame rate (m/s)
+    and v marks frames whose next frame is controlled too (0 at the last frame).
     """
     index = torch.as_tensor(list(joints), device=targets.device)
     m = mask[:, :, index].to(targets.dtype)[..., None]  # (B, T, J, 1)
     target = targets[:, :, index] * m
     residual = (targets[:, :, index] - current[:, :, index]) * m
-    return torch.cat([target, residual, m], dim=-1).flatten(2)  # (B, T, 7 J)
+    channels = [target, residual, m]
+    if velocities:
+        v = torch.zeros_like(m)
+        v[:, :-1] = m[:, :-1] * m[:, 1:]
+        d_target = torch.zeros_like(target)
+        d_target[:, :-1] = (target[:, 1:] - target[:, :-1]) * sk.FPS
+        d_residual = torch.zeros_like(residual)
+        d_residual[:, :-1] = (residual[:, 1:] - residual[:, :-1]) * sk.FPS
+        channels += [d_target * v, d_residual * v, v]
+    return torch.cat(channels, dim=-1).flatten(2)  # (B, T, C J)
+
+
+def with_velocity_channels(branch: ControlBranch) -> ControlBranch:
+    """A copy of `branch` that also reads the velocity channels, computing exactly what `branch` computes:
+    the encoder's first convolution gets zero weights for the new channels (fine-tuning starts from it)."""
+    if branch.config.velocity_channels:
+        raise ValueError("the branch already reads velocity channels")
+    config = dataclasses.replace(branch.config, velocity_channels=True)
+    widened = ControlBranch(config)
+    state = branch.state_dict()
+    first = "encoder.net.0.weight"
+    weight = state[first]  # (W, 7 J, 3): channels grouped per joint
+    joints = len(config.joints)
+    grouped = weight.reshape(weight.shape[0], joints, CHANNELS_PER_JOINT, weight.shape[-1])
+    padding = grouped.new_zeros(weight.shape[0], joints, VELOCITY_CHANNELS_PER_JOINT, weight.shape[-1])
+    state[first] = torch.cat([grouped, padding], dim=2).flatten(1, 2)  # (W, 14 J, 3)
+    widened.load_state_dict(state, strict=True)
+    return widened
 
 
 class ControlBranch(nn.Module):
@@ -85,14 +125,14 @@ class ControlBranch(nn.Module):
         self.config = config
         d = config.transformer.latent_dim
         encoder_config = TokenizerConfig(
-            feature_dim=len(config.joints) * CHANNELS_PER_JOINT,
+            feature_dim=len(config.joints) * config.channels_per_joint,
             width=config.encoder_width,
             depth=config.encoder_depth,
             code_dim=d,
             dropout=config.encoder_dropout,
             pos_loss_weight=0.0,
         )
-        self.encoder = Encoder(encoder_config)  # (B, T, 7 J) -> (B, d, T / 4)
+        self.encoder = Encoder(encoder_config)  # (B, T, C J) -> (B, d, T / 4)
         self.input_zero = _zero_linear(d)
         if base is not None:
             self.layers = copy.deepcopy(base.layers)  # start from the base weights (ControlNet)
@@ -102,7 +142,7 @@ class ControlBranch(nn.Module):
 
     def encode(self, signal: Tensor) -> Tensor:
         """The control encoder's contribution (B, N, D) to the motion positions, from a
-        signal (B, 4 N, 7 J)."""
+        signal (B, 4 N, C J)."""
         return self.input_zero(self.encoder(signal).transpose(1, 2))  # (B, N, D)
 
     def forward(
@@ -118,7 +158,7 @@ class ControlBranch(nn.Module):
     ) -> list[Tensor]:
         """Per-layer offsets (each (B, N + 1, D)) for `base.forward(..., layer_offsets=...)`.
 
-        signal: (B, 4 N, 7 J) from `control_input`; or `encoded` = `self.encode(signal)` (B, N, D), computed
+        signal: (B, 4 N, C J) from `control_input`; or `encoded` = `self.encode(signal)` (B, N, D), computed
         once and reused (both CFG passes of a sampling step see the same signal).
         """
         if encoded is None:

@@ -27,7 +27,12 @@ from maskcontrol.models.checkpoint import (
     write_pipeline_info,
 )
 from maskcontrol.models.config import ResidualTransformerConfig, TokenizerConfig, TransformerConfig, preset
-from maskcontrol.models.control_branch import ControlBranch, ControlConfig, control_input
+from maskcontrol.models.control_branch import (
+    ControlBranch,
+    ControlConfig,
+    control_input,
+    with_velocity_channels,
+)
 from maskcontrol.models.gumbel import gumbel_noise
 from maskcontrol.models.text_encoders import CachedTextEncoder, load_text_encoder
 from maskcontrol.models.tokenizer import MotionTokenizer
@@ -305,6 +310,12 @@ class ControlStage(_TextStage):
     def parameters(self):
         return self.module.parameters()
 
+    def adapt_initial_weights(self, source: ControlBranch) -> ControlBranch:
+        """`--init-from` a branch without velocity channels when this one reads them: widened, unchanged."""
+        if self.config.velocity_channels and not source.config.velocity_channels:
+            return with_velocity_channels(source)
+        return source
+
     def _decode(self, latent: Tensor, lengths: Tensor) -> Tensor:
         return features_to_joints(
             self.normalizer.denormalize(self.tokenizer.decode_embedding(latent)), lengths
@@ -331,7 +342,9 @@ class ControlStage(_TextStage):
         mask = sample_training_mask(
             lengths.tolist(), targets.shape[1], mode=self.mode, joints=self.config.joints, generator=generator
         ).to(device)
-        signal = control_input(targets, mask, current, self.config.joints)
+        signal = control_input(
+            targets, mask, current, self.config.joints, velocities=self.config.velocity_channels
+        )
         cond = self.cond(batch["caption"], device)
         offsets = module(self.transformer, inputs.input_ids, cond, tokens, signal)
         logits = self.transformer(inputs.input_ids, cond, tokens, layer_offsets=offsets)
@@ -407,6 +420,7 @@ def build_stage(
     logits_weight: float = 0.5,
     motion_weight: float = 0.5,
     motion_decode: str = "expected",
+    control_velocity_channels: bool = False,
     loss_on: str = "masked",
     num_layers: int | None = None,
     generated: int = 1536,
@@ -448,7 +462,9 @@ def build_stage(
         return ControlStage(
             data_dir,
             model_dir,
-            ControlConfig(transformer=transformer, joints=control_joints),
+            ControlConfig(
+                transformer=transformer, joints=control_joints, velocity_channels=control_velocity_channels
+            ),
             mode=control_mode,
             logits_weight=logits_weight,
             motion_weight=motion_weight,
