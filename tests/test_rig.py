@@ -301,6 +301,36 @@ def test_the_target_polish_meets_dense_targets_with_frame_to_frame_noise(real_jo
     assert (after - targets).norm(dim=-1)[mask].max() < 1e-4
 
 
+def test_the_target_polish_stops_once_every_target_is_within_its_tolerance(real_joints, monkeypatch):
+    """A budget of 8 or 40 steps gives the same variables bit for bit (the polish stopped once within
+    tolerance, with the targets met); with no tolerance it spends the whole budget."""
+    rig = canonical_rig()
+    frames = 30
+    variable = _rig_variable(rig, real_joints[:frames])
+    targets = _posed(rig, variable).clone()
+    targets[0, 5:25, sk.RIGHT_WRIST] += torch.tensor([0.03, 0.02, -0.02])
+    targets[0, 5:25, sk.PELVIS] += torch.tensor([0.01, 0.0, 0.01])
+    mask = torch.zeros(1, frames, 22, dtype=torch.bool)
+    mask[0, 5:25, [sk.PELVIS, sk.RIGHT_WRIST]] = True
+    control = ControlTensors(targets, mask, torch.ones(1, frames, 22))
+    contacts = torch.zeros(1, frames, 4, dtype=torch.bool)
+    contacts[..., CONTACT_JOINTS.index(sk.LEFT_FOOT)] = True
+    calls = []
+    original = torch.autograd.grad
+    monkeypatch.setattr(torch.autograd, "grad", lambda *a, **k: calls.append(1) or original(*a, **k))
+    lengths = torch.tensor([frames])
+    results = {}
+    for budget in (8, 40):
+        calls.clear()
+        results[budget] = polish_targets(rig, variable, control, contacts, lengths, iterations=budget)
+        results[f"{budget} steps"] = len(calls)
+    assert torch.equal(results[8], results[40]) and 1 <= results["40 steps"] < 8
+    assert (_posed(rig, results[40]) - targets)[mask].abs().max() <= 1e-5
+    calls.clear()
+    polish_targets(rig, variable, control, contacts, lengths, iterations=12, tolerance=0.0)
+    assert len(calls) == 12
+
+
 def test_the_target_polish_takes_a_bounded_step_toward_an_unreachable_target(real_joints):
     rig = canonical_rig()
     frames = 12

@@ -59,6 +59,7 @@ class Experiment:
 
         self.models.tokenizer.decode_embedding = counted
         self.real_optimize_latent = generation.optimize_latent
+        self.rig = B.canonical_rig()  # the bench's finish: every case ends with the rig solve
 
     def run(self, name: str, schedule, optimize_latent=None, extra=lambda: "") -> None:
         """Generate every sample at batch 1 with `schedule` (and a replacement of the final-latent
@@ -68,7 +69,7 @@ class Experiment:
         outs, per, start = [], [], time.perf_counter()
         self.decodes = 0
         for item in items:
-            out = B._generate(self.models, item, schedule, torch.device("cpu"))[2]
+            out = B._generate(self.models, item, schedule, torch.device("cpu"), self.rig)[2]
             outs.append(out)
             per.append(B._errors([out], [item])["avg_err_cm"])
         seconds = (time.perf_counter() - start) / len(items)

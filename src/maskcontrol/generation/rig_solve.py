@@ -55,6 +55,9 @@ LEVER_FLOOR = 0.1
 # thrown out of the motion.
 POLISH_DAMPING = 1e-4
 POLISH_MAX_STEP = 0.3
+# The polish stops once every targeted coordinate of every motion is this close to its target (m): most
+# motions are there after 3 steps, a few (a wrist target against planted feet) need more.
+POLISH_TOLERANCE = 1e-5
 
 
 @dataclass(frozen=True)
@@ -94,8 +97,11 @@ class RigSolveConfig(Config):
     # SAMPLES=8 scripts/experiments/rig_solve_budget.py DATA polish_iterations=0 polish_iterations=3`):
     # average error 0.022 / 0.110 / 0.372 / 0.071 cm without, 0.000 / 0.000 / 0.010 / 0.001 cm with 3 steps
     # (largest 0.14 / 1.25 / 4.01 / 0.42 -> 0.00 / 0.00 / 2.50 / 0.01), foot skating 0.021 / 0.033 / 0.028 /
-    # 0.054 without, 0.021 / 0.033 / 0.030 / 0.054 with; the whole solve 0.28 -> 0.35 s per motion.
-    polish_iterations: int = 3
+    # 0.054 without, 0.021 / 0.033 / 0.030 / 0.054 with; the whole solve 0.28 -> 0.35 s per motion. Since
+    # session 13 a budget: the polish stops once every target is within POLISH_TOLERANCE. On round 6's bundle
+    # (5 motions per case, CASES=sparse_pelvis,dense_pelvis,multi_joint,random_sparse) 3 steps left one
+    # six-joint motion 1.86 cm off at one target (average 0.008 cm), 10 reach 0.01 cm at most (0.000 average).
+    polish_iterations: int = 10
     # Frames on each side of a targeted frame that its polish step is blended into (a cos^2 fall-off). When
     # every frame in reach took the blend, targeted ones included, dense and six-joint targets converged to
     # 0.020 and 0.060 cm only (the blend averages neighbouring corrections; 0.029 / 0.109 cm at radius 4).
@@ -205,9 +211,11 @@ def polish_targets(
     *,
     iterations: int = 3,
     radius: int = 2,
+    tolerance: float = POLISH_TOLERANCE,
 ) -> Tensor:
-    """Rig-solve variables (B, T, 3 + 22 * 6) moved onto the control targets by Gauss-Newton steps that hold
-    the contact joints still.
+    """Rig-solve variables (B, T, 3 + 22 * 6) moved onto the control targets by at most `iterations`
+    Gauss-Newton steps that hold the contact joints still, stopping once every target is within `tolerance`
+    (m, per coordinate).
 
     L-BFGS balances the targets against every other term and stops a few millimetres short (most on the
     pelvis, whose targets pull against planted feet). Each step here linearises, frame by frame, the targeted
@@ -249,9 +257,11 @@ def polish_targets(
         step = torch.zeros_like(variable, requires_grad=True)
         with torch.enable_grad():
             positions = _pose(offsets, variable + step * scales)[0][:, :, joints]  # (B, T, J, 3)
+            residual = (targets - positions.detach().flatten(2)) * wanted * valid  # (B, T, R)
+            if float(residual.abs().max()) <= tolerance:
+                break
             (jacobian,) = torch.autograd.grad(positions, step, basis, is_grads_batched=True)  # (R, B, T, 135)
         jacobian = jacobian.permute(1, 2, 0, 3) * active[..., None]  # (B, T, R, 135)
-        residual = (targets - positions.detach().flatten(2)) * wanted  # (B, T, R)
         normal = jacobian @ jacobian.transpose(-1, -2)  # (B, T, R, R)
         normal = normal + POLISH_DAMPING * torch.eye(rows, dtype=variable.dtype)
         frame_step = (jacobian.transpose(-1, -2) @ torch.linalg.solve(normal, residual[..., None]))[..., 0]
