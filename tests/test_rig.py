@@ -303,7 +303,8 @@ def test_the_target_polish_meets_dense_targets_with_frame_to_frame_noise(real_jo
 
 def test_the_target_polish_stops_once_every_target_is_within_its_tolerance(real_joints, monkeypatch):
     """A budget of 8 or 40 steps gives the same variables bit for bit (the polish stopped once within
-    tolerance, with the targets met); with no tolerance it spends the whole budget."""
+    tolerance, with the targets met); with no tolerance it spends the whole budget; in a batch, a motion on
+    its targets takes no step."""
     rig = canonical_rig()
     frames = 30
     variable = _rig_variable(rig, real_joints[:frames])
@@ -329,6 +330,16 @@ def test_the_target_polish_stops_once_every_target_is_within_its_tolerance(real_
     calls.clear()
     polish_targets(rig, variable, control, contacts, lengths, iterations=12, tolerance=0.0)
     assert len(calls) == 12
+    # Motion by motion: beside a motion already on its targets, this one is polished as alone, the other
+    # one left as it was.
+    on_target = ControlTensors(_posed(rig, variable), mask, torch.ones(1, frames, 22))
+    pair = ControlTensors(
+        torch.cat([targets, on_target.targets]), mask.repeat(2, 1, 1), torch.ones(2, frames, 22)
+    )
+    both = polish_targets(rig, variable.repeat(2, 1, 1), pair, contacts.repeat(2, 1, 1), lengths.repeat(2))
+    assert torch.allclose(both[:1], results[40], atol=1e-6)
+    unchanged = polish_targets(rig, variable, on_target, contacts, lengths, iterations=0)
+    assert torch.equal(both[1:], unchanged)
 
 
 def test_the_target_polish_takes_a_bounded_step_toward_an_unreachable_target(real_joints):

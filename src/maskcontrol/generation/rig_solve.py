@@ -55,9 +55,10 @@ LEVER_FLOOR = 0.1
 # thrown out of the motion.
 POLISH_DAMPING = 1e-4
 POLISH_MAX_STEP = 0.3
-# The polish stops once every targeted coordinate of every motion is this close to its target (m): most
-# motions are there after 3 steps, a few (a wrist target against planted feet) need more.
-POLISH_TOLERANCE = 1e-5
+# A motion's polish stops once each of its targeted coordinates is this close to its target (m): most
+# motions are there after 3 steps, a few (a wrist target against planted feet) need more. 1e-5 left the
+# bench's six joints 1.1e-4 cm off on average (`paper`: 6.1e-5); 1e-6 costs 5 % more time in the solve.
+POLISH_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -98,10 +99,13 @@ class RigSolveConfig(Config):
     # average error 0.022 / 0.110 / 0.372 / 0.071 cm without, 0.000 / 0.000 / 0.010 / 0.001 cm with 3 steps
     # (largest 0.14 / 1.25 / 4.01 / 0.42 -> 0.00 / 0.00 / 2.50 / 0.01), foot skating 0.021 / 0.033 / 0.028 /
     # 0.054 without, 0.021 / 0.033 / 0.030 / 0.054 with; the whole solve 0.28 -> 0.35 s per motion. Since
-    # session 13 a budget: the polish stops once every target is within POLISH_TOLERANCE. On round 6's bundle
-    # (5 motions per case, CASES=sparse_pelvis,dense_pelvis,multi_joint,random_sparse) 3 steps left one
-    # six-joint motion 1.86 cm off at one target (average 0.008 cm), 10 reach 0.01 cm at most (0.000 average).
+    # session 13 a budget: a motion's polish stops once its targets are within `polish_tolerance`. On round
+    # 6's bundle (5 motions per case, CASES=sparse_pelvis,dense_pelvis,multi_joint,random_sparse) 3 steps left
+    # one six-joint motion 1.86 cm off at one target (average 0.008 cm), 10 reach 0.01 cm at most (0.000
+    # average); the solve 0.269 -> 0.311 s per motion.
     polish_iterations: int = 10
+    # ... stopping, motion by motion, once every target is this close (m, per coordinate).
+    polish_tolerance: float = POLISH_TOLERANCE
     # Frames on each side of a targeted frame that its polish step is blended into (a cos^2 fall-off). When
     # every frame in reach took the blend, targeted ones included, dense and six-joint targets converged to
     # 0.020 and 0.060 cm only (the blend averages neighbouring corrections; 0.029 / 0.109 cm at radius 4).
@@ -110,8 +114,8 @@ class RigSolveConfig(Config):
     def __post_init__(self) -> None:
         if self.iterations < 0 or self.objective_iterations < 0 or self.polish_iterations < 0:
             raise ValueError("iterations must be non-negative")
-        if self.polish_radius < 0:
-            raise ValueError("polish_radius must be non-negative")
+        if self.polish_radius < 0 or self.polish_tolerance < 0:
+            raise ValueError("polish_radius and polish_tolerance must be non-negative")
         if self.history < 1:
             raise ValueError("history must be at least 1")
         weights = [getattr(self, name) for name in self.__dataclass_fields__ if name.endswith("_weight")]
@@ -214,8 +218,8 @@ def polish_targets(
     tolerance: float = POLISH_TOLERANCE,
 ) -> Tensor:
     """Rig-solve variables (B, T, 3 + 22 * 6) moved onto the control targets by at most `iterations`
-    Gauss-Newton steps that hold the contact joints still, stopping once every target is within `tolerance`
-    (m, per coordinate).
+    Gauss-Newton steps that hold the contact joints still; a motion stops once each of its targets is within
+    `tolerance` (m, per coordinate).
 
     L-BFGS balances the targets against every other term and stops a few millimetres short (most on the
     pelvis, whose targets pull against planted feet). Each step here linearises, frame by frame, the targeted
@@ -254,30 +258,41 @@ def polish_targets(
     basis = torch.eye(rows, dtype=variable.dtype).unflatten(1, (len(joints), 3))  # (R, J, 3)
     basis = basis[:, None, None].expand(rows, batch, frames, len(joints), 3)
     for _ in range(iterations):
-        step = torch.zeros_like(variable, requires_grad=True)
+        with torch.no_grad():
+            positions = _pose(offsets, variable)[0][:, :, joints]  # (B, T, J, 3)
+        residual = (targets - positions.flatten(2)) * wanted * valid  # (B, T, R)
+        # Only the motions still off their targets take a step (a batch's last ones cost a step each).
+        todo = torch.nonzero(residual.abs().flatten(1).amax(1) > tolerance).flatten()  # (b,)
+        if len(todo) == 0:
+            break
+        part = variable[todo]  # (b, T, 135)
+        step = torch.zeros_like(part, requires_grad=True)
         with torch.enable_grad():
-            positions = _pose(offsets, variable + step * scales)[0][:, :, joints]  # (B, T, J, 3)
-            residual = (targets - positions.detach().flatten(2)) * wanted * valid  # (B, T, R)
-            if float(residual.abs().max()) <= tolerance:
-                break
-            (jacobian,) = torch.autograd.grad(positions, step, basis, is_grads_batched=True)  # (R, B, T, 135)
-        jacobian = jacobian.permute(1, 2, 0, 3) * active[..., None]  # (B, T, R, 135)
-        normal = jacobian @ jacobian.transpose(-1, -2)  # (B, T, R, R)
+            moved = _pose(offsets, part + step * scales)[0][:, :, joints]  # (b, T, J, 3)
+            (jacobian,) = torch.autograd.grad(
+                moved, step, basis[:, : len(todo)], is_grads_batched=True
+            )  # (R, b, T, 135)
+        jacobian = jacobian.permute(1, 2, 0, 3) * active[todo][..., None]  # (b, T, R, 135)
+        normal = jacobian @ jacobian.transpose(-1, -2)  # (b, T, R, R)
         normal = normal + POLISH_DAMPING * torch.eye(rows, dtype=variable.dtype)
-        frame_step = (jacobian.transpose(-1, -2) @ torch.linalg.solve(normal, residual[..., None]))[..., 0]
-        length = frame_step.norm(dim=-1, keepdim=True)  # (B, T, 1)
+        frame_step = (jacobian.transpose(-1, -2) @ torch.linalg.solve(normal, residual[todo][..., None]))[
+            ..., 0
+        ]
+        length = frame_step.norm(dim=-1, keepdim=True)  # (b, T, 1)
         frame_step = frame_step * (POLISH_MAX_STEP / length.clamp_min(POLISH_MAX_STEP))
-        frame_step = frame_step * has_target[..., None]  # (B, T, 135), zero at untargeted frames
+        frame_step = frame_step * has_target[todo][..., None]  # (b, T, 135), zero at untargeted frames
         blended = (
             torch.nn.functional.conv1d(
                 frame_step.transpose(1, 2).flatten(0, 1)[:, None], kernel, padding=radius
             )[:, 0]
-            .unflatten(0, (batch, -1))
+            .unflatten(0, (len(todo), -1))
             .transpose(1, 2)
-        )  # (B, T, 135)
+        )  # (b, T, 135)
         # A targeted frame takes its own step; the frames around it the blend of their targeted neighbours'.
-        spread = torch.where(has_target[..., None], frame_step, blended / coverage.clamp_min(1.0)[..., None])
-        variable = variable + spread * scales * valid
+        spread = torch.where(
+            has_target[todo][..., None], frame_step, blended / coverage[todo].clamp_min(1.0)[..., None]
+        )
+        variable = variable.index_add(0, todo, spread * scales * valid[todo])
     return variable
 
 
@@ -371,6 +386,7 @@ def solve_rig(
             lengths,
             iterations=config.polish_iterations,
             radius=config.polish_radius,
+            tolerance=config.polish_tolerance,
         )
     with torch.no_grad():
         positions, six = _pose(offsets, solved)
