@@ -170,7 +170,7 @@ def test_a_branch_widened_to_velocity_channels_computes_what_it_did(tiny_pipelin
     with torch.no_grad():
         before = branch.encode(control_input(targets, mask, current, sk.ALL_JOINTS))
         after = widened.encode(control_input(targets, mask, current, sk.ALL_JOINTS, velocities=True))
-    assert before.abs().sum() > 0 and torch.allclose(before, after, atol=1e-6)
+    assert before.abs().sum() > 0 and torch.allclose(before, after, rtol=1e-4, atol=1e-5)  # summation order
     with pytest.raises(ValueError, match="already"):
         with_velocity_channels(widened)
     data = widened.config.to_dict()
