@@ -56,8 +56,9 @@ LEVER_FLOOR = 0.1
 POLISH_DAMPING = 1e-4
 POLISH_MAX_STEP = 0.3
 # A motion's polish stops once each of its targeted coordinates is this close to its target (m): most
-# motions are there after 3 steps, a few (a wrist target against planted feet) need more. 1e-5 left the
-# bench's six joints 1.1e-4 cm off on average (`paper`: 6.1e-5); 1e-6 costs 5 % more time in the solve.
+# motions are there after 3 steps, a few (a wrist target against planted feet) need more. At 1e-5 / 1e-6 the
+# bench's six joints were 1.1e-4 / 9.6e-5 cm off on average (`paper` 6.1e-5 / 5.3e-5 in the same runs), the
+# largest error the same (0.039 cm: one target that 10 steps do not close); 1e-6 costs 5 % more solve time.
 POLISH_TOLERANCE = 1e-6
 
 
