@@ -42,7 +42,7 @@ from maskcontrol.generation.targets import (
 )
 from maskcontrol.generation.unmasking import SamplingConfig, predict_residual_layers, unmask_base_layer
 from maskcontrol.generation.warm_start import warm_start_latent
-from maskcontrol.models.control_branch import ControlBranch, ControlledTransformer, control_input
+from maskcontrol.models.control_branch import ControlBranch, ControlledTransformer
 from maskcontrol.models.tokenizer import MotionTokenizer
 from maskcontrol.models.transformer import MaskedTransformer, ResidualTransformer
 from maskcontrol.motion import skeleton as sk
@@ -158,11 +158,7 @@ class StepSteering:
 def control_encoding(branch: ControlBranch, control: ControlTensors, current: Tensor) -> Tensor:
     """The control branch's encoding (B, N, D) of the targets against the current motion's
     joints (B, T, 22, 3)."""
-    config = branch.config
-    signal = control_input(
-        control.targets, control.mask, current, config.joints, velocities=config.velocity_channels
-    )
-    return branch.encode(signal)
+    return branch.encode(branch.signal(control.targets, control.mask, current))
 
 
 def generate_motion(

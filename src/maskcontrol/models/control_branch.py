@@ -87,14 +87,14 @@ def control_input(
     residual = (targets[:, :, index] - current[:, :, index]) * m
     channels = [target, residual, m]
     if velocities:
-        v = torch.zeros_like(m)
-        v[:, :-1] = m[:, :-1] * m[:, 1:]
-        d_target = torch.zeros_like(target)
-        d_target[:, :-1] = (target[:, 1:] - target[:, :-1]) * sk.FPS
-        d_residual = torch.zeros_like(residual)
-        d_residual[:, :-1] = (residual[:, 1:] - residual[:, :-1]) * sk.FPS
-        channels += [d_target * v, d_residual * v, v]
+        v = torch.cat([m[:, :-1] * m[:, 1:], torch.zeros_like(m[:, :1])], dim=1)  # (B, T, J, 1)
+        channels += [_forward_difference(target) * v, _forward_difference(residual) * v, v]
     return torch.cat(channels, dim=-1).flatten(2)  # (B, T, C J)
+
+
+def _forward_difference(x: Tensor) -> Tensor:
+    """(x[t + 1] - x[t]) * FPS along the frames of x (B, T, ...), 0 at the last frame."""
+    return torch.cat([x[:, 1:] - x[:, :-1], torch.zeros_like(x[:, :1])], dim=1) * sk.FPS
 
 
 def with_velocity_channels(branch: ControlBranch) -> ControlBranch:
@@ -139,6 +139,11 @@ class ControlBranch(nn.Module):
         else:
             self.layers = MaskedTransformer(config.transformer).layers
         self.layer_zero = nn.ModuleList(_zero_linear(d) for _ in self.layers)
+
+    def signal(self, targets: Tensor, mask: Tensor, current: Tensor) -> Tensor:
+        """This branch's `control_input` (B, T, C J): its joints, with velocities when it reads them."""
+        config = self.config
+        return control_input(targets, mask, current, config.joints, velocities=config.velocity_channels)
 
     def encode(self, signal: Tensor) -> Tensor:
         """The control encoder's contribution (B, N, D) to the motion positions, from a

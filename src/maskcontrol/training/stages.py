@@ -27,12 +27,7 @@ from maskcontrol.models.checkpoint import (
     write_pipeline_info,
 )
 from maskcontrol.models.config import ResidualTransformerConfig, TokenizerConfig, TransformerConfig, preset
-from maskcontrol.models.control_branch import (
-    ControlBranch,
-    ControlConfig,
-    control_input,
-    with_velocity_channels,
-)
+from maskcontrol.models.control_branch import ControlBranch, ControlConfig, with_velocity_channels
 from maskcontrol.models.gumbel import gumbel_noise
 from maskcontrol.models.text_encoders import CachedTextEncoder, load_text_encoder
 from maskcontrol.models.tokenizer import MotionTokenizer
@@ -342,9 +337,7 @@ class ControlStage(_TextStage):
         mask = sample_training_mask(
             lengths.tolist(), targets.shape[1], mode=self.mode, joints=self.config.joints, generator=generator
         ).to(device)
-        signal = control_input(
-            targets, mask, current, self.config.joints, velocities=self.config.velocity_channels
-        )
+        signal = self.module.signal(targets, mask, current)
         cond = self.cond(batch["caption"], device)
         offsets = module(self.transformer, inputs.input_ids, cond, tokens, signal)
         logits = self.transformer(inputs.input_ids, cond, tokens, layer_offsets=offsets)
